@@ -1,0 +1,44 @@
+# `make run` and `make test` install whatever is missing first (Debian's YADE, a venv
+# from Debian's own python3, the project), then run.
+SHELL := /bin/bash
+VENV  := .venv
+PY    := $(VENV)/bin/python
+STAMP := $(VENV)/.femxdem-installed
+SUDO  := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
+SCENE ?= studies/scenes/default.toml
+OUT   ?= runs/default
+
+.PHONY: run test install system bench clean-venv
+
+run: $(STAMP)
+	$(VENV)/bin/femxdem run $(SCENE) --out $(OUT)
+
+test: $(STAMP)
+	$(PY) -m pytest -q $(PYTEST_ARGS)
+
+install: $(STAMP)
+
+# Debian packages: YADE (built for /usr/bin/python3), Open MPI, venv support.
+system:
+	@if ! dpkg -s python3-yade openmpi-bin python3-venv >/dev/null 2>&1; then \
+	  $(SUDO) apt-get update -qq && \
+	  DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq yade python3-yade openmpi-bin python3-venv >/dev/null; \
+	fi
+
+$(PY): | system
+	/usr/bin/python3 -m venv $(VENV)
+
+# torch first and pinned: the CPU wheel on this machine, so no range pulls a CUDA build.
+$(STAMP): pyproject.toml | $(PY)
+	$(MAKE) system
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q torch==2.13.0
+	$(PY) -m pip install -q -e '.[dev]'
+	touch $(STAMP)
+
+bench: $(STAMP)
+	$(PY) studies/bench_rve.py
+	$(PY) studies/bench_fem.py
+
+clean-venv:
+	rm -rf $(VENV)
