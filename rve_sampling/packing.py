@@ -1,0 +1,206 @@
+"""Prepared RVE packings: isotropic consolidation to (p₀, e₀), cached on disk.
+
+A packing is defined by a :class:`PackingSpec` (particles, size distribution, contact model,
+targets, seed). :func:`prepare_packing` returns a cached :class:`Packing` when one exists for
+the same spec, otherwise it consolidates (``coupled.dem.engine.consolidate``), searching the
+consolidation friction that gives e₀ (frictionless → densest; frictional → looser), checks the
+acceptance criteria and stores the result atomically.
+"""
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import json
+import math
+import os
+import tempfile
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from coupled.dem.engine import ContactModel, consolidate
+
+PACKING_FORMAT = 1  # bump when the consolidation procedure changes what a spec produces
+VOID_RATIO_RANGE = (0.35, 1.2)
+DISTRIBUTIONS = ("uniform", "psd")
+
+
+@dataclass(frozen=True)
+class PackingSpec:
+    """Everything that determines a prepared packing (section 3, Table 1)."""
+
+    n_particles: int = 300
+    void_ratio: float = 0.528          # target e₀
+    pressure: float = 1.0e5            # target p₀, Pa
+    seed: int = 1
+    distribution: str = "uniform"      # radii uniform in [radius_min, radius_max], or "psd"
+    radius_min: float = 2.0e-3         # m
+    radius_max: float = 6.0e-3         # m
+    psd: tuple = ()                    # for "psd": ((radius, cumulative fraction by number), ...)
+    contact: ContactModel = field(default_factory=ContactModel)
+    void_ratio_tol: float = 0.01       # accept |e − e₀| ≤ tol
+    pressure_tol: float = 0.02         # accept |p − p₀| ≤ tol·p₀
+    unbalanced_tol: float = 0.01       # accept unbalanced force ratio ≤ tol
+    strain_rate: float = 0.2           # consolidation strain rate of the cell, 1/s
+
+    def __post_init__(self):
+        n = self.n_particles
+        if not isinstance(n, (int, np.integer)) or isinstance(n, bool) or n < 10:
+            raise ValueError(f"rve.particles must be an integer >= 10, got {n!r}")
+        lo, hi = VOID_RATIO_RANGE
+        if not (isinstance(self.void_ratio, (int, float)) and lo <= self.void_ratio <= hi):
+            raise ValueError(f"rve.void_ratio must be in [{lo}, {hi}] (dense ~0.53, loose ~0.71), "
+                             f"got {self.void_ratio!r}")
+        _positive("rve.pressure", self.pressure)
+        if not isinstance(self.seed, (int, np.integer)) or isinstance(self.seed, bool) or self.seed < 0:
+            raise ValueError(f"rve.seed must be an integer >= 0, got {self.seed!r}")
+        if self.distribution not in DISTRIBUTIONS:
+            raise ValueError(f"rve.distribution must be one of {list(DISTRIBUTIONS)}, "
+                             f"got {self.distribution!r}")
+        if self.distribution == "uniform":
+            _positive("rve.radius_min", self.radius_min)
+            _positive("rve.radius_max", self.radius_max)
+            if self.radius_min > self.radius_max:
+                raise ValueError(f"rve.radius_min ({self.radius_min}) must be <= rve.radius_max "
+                                 f"({self.radius_max})")
+        else:
+            pts = np.asarray(self.psd, float)
+            if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 2:
+                raise ValueError("rve.psd must be a list of at least two [radius, cumulative "
+                                 "fraction] pairs")
+            if np.any(pts[:, 0] <= 0) or np.any(np.diff(pts[:, 0]) <= 0):
+                raise ValueError("rve.psd radii must be > 0 and increasing")
+            if np.any(np.diff(pts[:, 1]) < 0) or pts[0, 1] != 0.0 or pts[-1, 1] != 1.0:
+                raise ValueError("rve.psd fractions must rise from 0 to 1")
+        for name in ("void_ratio_tol", "pressure_tol", "unbalanced_tol", "strain_rate"):
+            _positive(f"rve.{name}", getattr(self, name))
+
+    def radii(self) -> np.ndarray:
+        """The particle radii, drawn from the size distribution with the spec's seed."""
+        rng = np.random.default_rng([self.seed, 1])
+        u = rng.uniform(0.0, 1.0, size=self.n_particles)
+        if self.distribution == "uniform":
+            return self.radius_min + (self.radius_max - self.radius_min) * u
+        pts = np.asarray(self.psd, float)
+        return np.interp(u, pts[:, 1], pts[:, 0])
+
+    def key(self) -> str:
+        """Content hash of the spec: the cache file name."""
+        d = asdict(self)
+        d["format"] = PACKING_FORMAT
+        blob = json.dumps(d, sort_keys=True, default=list).encode()
+        return hashlib.sha256(blob).hexdigest()[:20]
+
+
+def _positive(name, value):
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+
+
+@dataclass(frozen=True)
+class Packing:
+    """A prepared packing on disk and what its consolidation achieved."""
+
+    path: Path
+    spec: PackingSpec
+    void_ratio: float
+    pressure: float
+    unbalanced_force: float
+    consolidation_friction: float
+    dem_steps: int
+    seconds: float
+    from_cache: bool
+
+    @property
+    def id(self) -> str:
+        return self.spec.key()
+
+
+class UnreachableTarget(ValueError):
+    """The consolidation could not produce the requested void ratio."""
+
+
+def default_cache_dir() -> Path:
+    env = os.environ.get("FEMXDEM_CACHE")
+    base = Path(env) if env else Path.home() / ".cache" / "femxdem"
+    return base / "packings"
+
+
+def prepare_packing(spec: PackingSpec, cache_dir: str | os.PathLike | None = None,
+                    log=None, max_trials: int = 8) -> Packing:
+    """The consolidated packing of ``spec``: from the cache, or made now and cached.
+
+    The friction used during consolidation is searched by bisection on √f over
+    [0, f_max] (e(f) rises steeply at small f); each trial starts from the same seeded
+    cloud, so the result depends only on the spec.
+    """
+    cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
+    cache.mkdir(parents=True, exist_ok=True)
+    key = spec.key()
+    target, meta = cache / f"{key}.yade.gz", cache / f"{key}.json"
+    with open(cache / f"{key}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # two workers asking for one packing make it once
+        if target.exists() and meta.exists():
+            m = json.loads(meta.read_text())
+            return Packing(target, spec, m["void_ratio"], m["pressure"], m["unbalanced_force"],
+                           m["consolidation_friction"], m["dem_steps"], m["seconds"], True)
+        radii = spec.radii()
+        f_max = 0.6
+        trials: list[tuple[float, object, Path]] = []
+
+        def trial(f: float):
+            fd, tmp = tempfile.mkstemp(suffix=".yade.gz", dir=cache)
+            os.close(fd)
+            r = consolidate(tmp, radii=radii, seed=spec.seed,
+                            pressure=spec.pressure, consolidation_friction=f, model=spec.contact,
+                            strain_rate=spec.strain_rate, unbalanced_tol=spec.unbalanced_tol * 0.5,
+                            log=log)
+            if log:
+                log(f"packing {key}: consolidation friction {f:.4f} -> e={r.void_ratio:.4f}, "
+                    f"p={r.pressure:.0f} Pa, {r.dem_steps} DEM steps, {r.seconds:.1f} s")
+            trials.append((f, r, Path(tmp)))
+            return r.void_ratio - spec.void_ratio
+
+        def accepted(r) -> bool:
+            return (abs(r.void_ratio - spec.void_ratio) <= spec.void_ratio_tol
+                    and abs(r.pressure - spec.pressure) <= spec.pressure_tol * spec.pressure
+                    and r.unbalanced_force <= spec.unbalanced_tol)
+
+        try:
+            lo, hi = 0.0, math.sqrt(f_max)
+            # a loose target is usually met near the top of the friction range: try it first
+            ends = (hi, lo) if spec.void_ratio >= 0.62 else (lo, hi)
+            d = {ends[0]: trial(ends[0] ** 2)}
+            if not accepted(trials[-1][1]):
+                d[ends[1]] = trial(ends[1] ** 2)
+            while (not accepted(trials[-1][1]) and d[lo] < 0 < d[hi]
+                   and len(trials) < max_trials):
+                mid = 0.5 * (lo + hi)
+                d[mid] = trial(mid ** 2)
+                lo, hi = (mid, hi) if d[mid] < 0 else (lo, mid)
+            best = min(trials, key=lambda t: abs(t[1].void_ratio - spec.void_ratio))
+            if not accepted(best[1]):
+                es = [t[1].void_ratio for t in trials]
+                raise UnreachableTarget(
+                    f"rve.void_ratio={spec.void_ratio} is not reachable for this packing "
+                    f"(n_particles={spec.n_particles}, seed={spec.seed}): consolidation reached "
+                    f"e in [{min(es):.4f}, {max(es):.4f}] (friction {[round(t[0], 4) for t in trials]}); "
+                    f"tolerance ±{spec.void_ratio_tol}")
+            f, r, tmp = best
+            os.replace(tmp, target)
+            m = dict(void_ratio=r.void_ratio, pressure=r.pressure,
+                     unbalanced_force=r.unbalanced_force, consolidation_friction=f,
+                     dem_steps=sum(t[1].dem_steps for t in trials),
+                     seconds=sum(t[1].seconds for t in trials),
+                     shear_stress_ratio=r.shear_stress_ratio, spec=asdict(spec),
+                     format=PACKING_FORMAT)
+            tmp_meta = meta.with_suffix(".json.tmp")
+            tmp_meta.write_text(json.dumps(m, indent=1, default=list))
+            os.replace(tmp_meta, meta)
+            return Packing(target, spec, r.void_ratio, r.pressure, r.unbalanced_force, f,
+                           m["dem_steps"], m["seconds"], False)
+        finally:
+            for _, _, tmp in trials:
+                if tmp.exists():
+                    tmp.unlink()
