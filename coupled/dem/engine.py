@@ -188,6 +188,17 @@ def _array3(m) -> np.ndarray:
     return np.array([[m[i, j] for j in range(3)] for i in range(3)], dtype=float)
 
 
+def _advance(O, n: int) -> None:
+    """n DEM steps. ``O.run(n, True)`` waits in 40 ms ticks (measured: 1 to 100 steps all take
+    40 ms), so short runs step from Python (~9 µs per step more) and long ones use run()."""
+    if n > 4000:
+        O.run(int(n), True)
+    else:
+        step = O.step
+        for _ in range(int(n)):
+            step()
+
+
 def steps_for_increment(grad_du: np.ndarray, steps_per_strain: float, min_steps: int) -> int:
     """ns = max(n_min, ⌈steps_per_strain · max|∇Δu|⌉), the authors' rule (simDEM.shear3D)."""
     return max(int(min_steps), int(math.ceil(steps_per_strain * float(np.max(np.abs(grad_du))))))
@@ -276,7 +287,7 @@ class RVE:
         # (I + L dt)^ns = I + ∇Δu exactly, since YADE updates h ← (I + L dt) h each step
         step_map = scipy.linalg.fractional_matrix_power(np.eye(3) + g, 1.0 / ns).real - np.eye(3)
         O.cell.velGrad = _matrix3(step_map / O.dt)
-        O.run(ns, True)
+        _advance(O, ns)
         O.cell.velGrad = _yade().Matrix3.Zero
         return ns
 
@@ -290,7 +301,7 @@ class RVE:
 
     def run_steps(self, n: int) -> None:
         """Relax n DEM steps with the cell held fixed."""
-        self._activate().run(int(n), True)
+        _advance(self._activate(), n)
 
     # -- homogenized response
     def stress_and_tangent(self) -> tuple[np.ndarray, np.ndarray]:
@@ -410,7 +421,10 @@ class RVE:
         mask = sum(1 << i for i in range(3) if stress_mask[i])
         ctrl = y.w.PeriTriaxController(
             dynCell=True, goal=y.Vector3(*goal), stressMask=mask, relStressTol=1e-3,
-            maxUnbalanced=1.0, maxStrainRate=y.Vector3(*([max_strain_rate] * 3)),
+            maxUnbalanced=1.0,
+            # stress-controlled axes may need to move faster than the driven one (dilation)
+            maxStrainRate=y.Vector3(*[10 * max_strain_rate if m else max_strain_rate
+                                      for m in stress_mask]),
             label="femxdem_mixed", doneHook="")
         engines = list(O.engines)
         O.engines = engines[:-1] + [ctrl] + engines[-1:]
@@ -418,7 +432,7 @@ class RVE:
         try:
             target = np.array(strain_goal, float)
             while steps < max_steps:
-                O.run(every, True)
+                _advance(O, every)
                 steps += every
                 if callback is not None:
                     callback(self)
@@ -502,7 +516,7 @@ def consolidate(out_file: str | os.PathLike, *, radii: np.ndarray, seed: int, pr
         gas = True  # no load-bearing skeleton yet: compress fast, the rate only matters near jamming
         tri.maxStrainRate = y.Vector3(*([10 * strain_rate] * 3))
         while steps < max_steps:
-            O.run(chunk, True)
+            _advance(O, chunk)
             steps += chunk
             s = _array3(y.utils.getStress())
             p = -np.trace(s) / 3.0
