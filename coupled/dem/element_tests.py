@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .engine import RVE, check_diagnostics
-from .homogenization import deviatoric_stress, mean_stress, symmetric
+from .homogenization import deviatoric_stress, mean_stress, symmetric, volumetric_strain
 
 PATHS = ("ctc", "cte", "pbc")
 
@@ -40,9 +40,9 @@ def run_element_test(rve: RVE, test: ElementTest, diagnostics=(), progress=None)
     """Run the test on ``rve`` (modified in place); return the history as arrays.
 
     Returned arrays (one row per record, compression positive where noted):
-    ``axial_strain`` (nominal, compression positive), ``p``, ``q``, ``deviator``
-    (σ_a − σ_r, compression positive, signed), ``volumetric_strain`` (−ΔV/V₀),
-    ``stress`` (3×3, tension positive), ``strain`` (3×3, F − I symmetrized, tension positive),
+    ``axial_strain`` (nominal, compression positive), ``p``, ``q`` (eq. 7),
+    ``volumetric_strain`` (−tr ε, eq. 8), ``stress`` (3×3, tension positive),
+    ``strain`` (3×3, ε = sym(F − I) of the cell, tension positive),
     ``dem_steps`` and any requested diagnostics.
     """
     diagnostics = check_diagnostics(diagnostics)
@@ -52,8 +52,7 @@ def run_element_test(rve: RVE, test: ElementTest, diagnostics=(), progress=None)
     goal_stress = (-test.confining, -test.confining, 0.0)
     rate = 1.0 / (test.steps_per_strain * rve.dt)
     every = max(1, int(round(test.record_every * test.steps_per_strain)))
-    hist: dict[str, list] = {k: [] for k in ("stress", "strain", "volume_ratio", "dem_steps",
-                                            *diagnostics)}
+    hist: dict[str, list] = {k: [] for k in ("stress", "strain", "dem_steps", *diagnostics)}
     total = [0]
 
     def record(r: RVE):
@@ -62,7 +61,6 @@ def run_element_test(rve: RVE, test: ElementTest, diagnostics=(), progress=None)
         f = r.cell_deformation()
         hist["stress"].append(s)
         hist["strain"].append(symmetric(f - np.eye(3)))
-        hist["volume_ratio"].append(np.linalg.det(f))
         hist["dem_steps"].append(total[0])
         for k, v in r.diagnostics(diagnostics).items():
             hist[k].append(v)
@@ -73,10 +71,14 @@ def run_element_test(rve: RVE, test: ElementTest, diagnostics=(), progress=None)
     record(rve)
     rve.mixed_control(goal_stress, goal_strain, stress_mask, rate, callback=record, every=every)
     out = {k: np.array(v) for k, v in hist.items()}
-    stress, strain = out["stress"], out["strain"]
-    out["axial_strain"] = -strain[:, 2, 2]
+    stress = out["stress"]
+    out["axial_strain"] = -out["strain"][:, 2, 2]
     out["p"] = mean_stress(stress)
-    out["deviator"] = -(stress[:, 2, 2] - 0.5 * (stress[:, 0, 0] + stress[:, 1, 1]))
     out["q"] = deviatoric_stress(stress)
-    out["volumetric_strain"] = 1.0 - out.pop("volume_ratio")
+    out["volumetric_strain"] = volumetric_strain(out["strain"])
     return out
+
+
+def deviator_signed(stress: np.ndarray) -> np.ndarray:
+    """σ_a − σ_r with compression positive (negative in extension), axial = z."""
+    return -(stress[..., 2, 2] - 0.5 * (stress[..., 0, 0] + stress[..., 1, 1]))
