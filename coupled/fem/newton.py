@@ -1,0 +1,405 @@
+"""Incremental Newton–Raphson for the FEM boundary-value problem (section 2.1, eqs. 2–5).
+
+One load step (``Solver.solve_step``), as in the authors' updated-Lagrangian scheme
+(YADE ``FEMxDEM/msFEM3D.py``):
+
+* iteration 0 uses the committed stress and tangent on the start-of-step geometry x_n and
+  the prescribed platen increment: K_n δ = R_n gives the first trial Δu;
+* every further iteration evaluates the material at H = ∇Δu = ∂Δu/∂x_n (always measured on
+  x_n, always from the committed state), integrates f_int = ∫ Bᵀσ dΩ and K = ∫ BᵀDB dΩ on
+  the trial geometry x_n + Δu (material tangent only; no geometric stiffness), adds the
+  follower confining pressure −p n on the current lateral faces (its load stiffness is
+  included by default), and solves K δ = R on the free DOFs;
+* convergence: force residual ||R_free|| ≤ rtol_force · max(||reaction||, ||f_ext||) and/or
+  the authors' displacement criterion ||δ|| / ||Δu|| ≤ rtol_disp;
+* on convergence the geometry, the material state and the accumulated strain are committed.
+
+An increment that does not converge (or inverts an element, or makes the material return
+non-finite values, or gives a singular tangent) is retried from the committed state with
+half the size, up to ``max_cuts`` times; converged sub-steps are committed one by one.
+When cutting is exhausted the last exception is raised with the last committed state kept.
+
+``updated_geometry=False`` gives the small-strain, fixed-geometry problem (closed-form
+verification): everything on the reference configuration.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Iterable, Iterator
+
+import numpy as np
+import scipy.sparse.linalg as sla
+
+from .assembly import Assembler
+from .boundary import BoundaryConditions
+from .element import HexS2Rule, jacobian_quality, volume_geometry
+from .mesh import Specimen
+
+
+# ---- errors ----------------------------------------------------------------------------
+class FEMError(RuntimeError):
+    """Base of the FEM's recoverable failures (the committed state is always intact)."""
+
+
+class ElementInversion(FEMError):
+    """det J ≤ 0 (inverted) or a Jacobian ratio below the threshold (badly distorted)."""
+
+    def __init__(self, elements, min_ratio, inverted=True, n_qp=8):
+        self.elements = np.asarray(elements)
+        self.min_ratio = float(min_ratio)
+        self.inverted = inverted
+        what = "inverted (det J <= 0)" if inverted else "badly distorted"
+        shown = ", ".join(map(str, self.elements[:10])) + (" ..." if self.elements.size > 10 else "")
+        super().__init__(f"{self.elements.size} element(s) {what}: elements [{shown}] "
+                         f"(Gauss points e*{n_qp}+q); min det J ratio {self.min_ratio:.3g}")
+
+
+class NonFiniteResponse(FEMError):
+    """The material returned NaN/inf stress or tangent."""
+
+    def __init__(self, gauss_points, n_qp=8):
+        self.gauss_points = np.asarray(gauss_points)
+        g = self.gauss_points[:10]
+        shown = ", ".join(f"{i} (element {i // n_qp}, point {i % n_qp})" for i in g)
+        more = " ..." if self.gauss_points.size > 10 else ""
+        super().__init__(f"non-finite stress/tangent at {self.gauss_points.size} Gauss "
+                         f"point(s): {shown}{more}")
+
+
+class NotConverged(FEMError):
+    def __init__(self, history, reason="maximum iterations reached"):
+        self.history = list(history)
+        last = f"{self.history[-1]:.3e}" if self.history else "n/a"
+        super().__init__(f"Newton did not converge ({reason}); last relative force "
+                         f"residual {last}")
+
+
+class LinearSolverError(FEMError):
+    """Singular or failed linear solve of the tangent system."""
+
+
+# ---- data ------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Increment:
+    """One load step: platen displacement increment and end-of-step confining pressure.
+
+    top_uz: increment of the top platen's vertical displacement, m (negative compresses).
+    pressure: confining pressure at the end of the step, Pa, compression positive
+              (None = unchanged); within sub-steps it varies linearly.
+    """
+
+    top_uz: float = 0.0
+    pressure: float | None = None
+
+
+def axial_loading(height: float, axial_strain: float, n_steps: int,
+                  pressure: float | None = None) -> list[Increment]:
+    """``n_steps`` equal increments to a nominal axial strain (compression positive:
+    +0.1 is CTC to 10 %, −0.1 is CTE), at constant confining ``pressure``."""
+    dw = -float(axial_strain) * float(height) / int(n_steps)
+    return [Increment(dw, pressure) for _ in range(int(n_steps))]
+
+
+@dataclass
+class SolverOptions:
+    """Newton and step-control options (defaults suit a noisy DEM material)."""
+
+    rtol_force: float = 1e-3      # ||R_free|| / max(||reaction||, ||f_ext||)
+    atol_force: float = 0.0       # N, absolute alternative
+    rtol_disp: float = 1e-2       # ||δ|| / ||Δu|| (the authors' criterion)
+    criterion: str = "force"      # force | disp | both | either
+    max_iter: int = 15
+    max_cuts: int = 5
+    min_step_fraction: float = 1.0 / 64
+    updated_geometry: bool = True
+    pressure_stiffness: bool = True   # follower-load stiffness in the Newton matrix
+    min_jacobian_ratio: float = 0.02  # per element min/max det J at Gauss points
+    divergence: float = 1e6       # stop an attempt when the relative residual exceeds this
+    linear_solver: str = "splu"   # splu (direct) | bicgstab (Jacobi-preconditioned)
+    iterative_rtol: float = 1e-10
+
+    def __post_init__(self):
+        if self.criterion not in ("force", "disp", "both", "either"):
+            raise ValueError("criterion must be force|disp|both|either")
+        if self.linear_solver not in ("splu", "bicgstab"):
+            raise ValueError("linear_solver must be splu|bicgstab")
+
+
+@dataclass
+class IterationInfo:
+    """Passed to the progress callback after every material evaluation."""
+
+    step: int
+    substep: int
+    fraction: float
+    iteration: int
+    force_residual: float
+    disp_residual: float
+    seconds: float
+
+
+@dataclass
+class StepRecord:
+    """One committed (sub)step.  Axial quantities are compression positive (as the paper)."""
+
+    step: int
+    substep: int
+    fraction: float                 # of the requested increment
+    cuts: int                       # halvings so far in this step
+    iterations: int                 # material evaluations (trials) of the converged attempt
+    force_residuals: list[float]
+    disp_residuals: list[float]
+    reaction_top: np.ndarray        # (3,) force of the platen on the specimen, N, code sign
+    axial_force: float              # −reaction_top[2], N
+    top_area: float                 # current top area, m²
+    nominal_axial_stress: float     # axial_force / initial top area, Pa
+    axial_stress: float             # axial_force / current top area, Pa
+    axial_strain: float             # −top_uz_total / h0
+    top_uz: float                   # total top displacement, m, code sign
+    pressure: float                 # confining pressure, Pa
+    seconds: float
+    trials_total: int               # material evaluations including failed attempts
+
+
+@dataclass
+class _Trial:
+    du: np.ndarray
+    H: np.ndarray
+    geom: object
+    x: np.ndarray
+    reaction_full: np.ndarray
+    top_uz: float
+    pressure: float
+    force_hist: list = field(default_factory=list)
+    disp_hist: list = field(default_factory=list)
+
+
+# ---- solver ----------------------------------------------------------------------------
+class Solver:
+    """Quasi-static FEM driver on one specimen with one constitutive model.
+
+    model: anything implementing ``coupled.constitutive.Constitutive`` with
+    ``n_points = n_elements * rule.n_qp`` (element-major Gauss points).
+    pressure: confining pressure already acting at the start (Pa, compression positive);
+    the initial state should be in equilibrium with it (e.g. initial stress −p0 I).
+    progress: optional callable(IterationInfo).
+    """
+
+    def __init__(self, specimen: Specimen, model, bc: BoundaryConditions,
+                 options: SolverOptions | None = None, rule: HexS2Rule | None = None,
+                 pressure: float = 0.0, progress: Callable[[IterationInfo], None] | None = None):
+        self.spec = specimen
+        self.model = model
+        self.bc = bc
+        self.opt = options or SolverOptions()
+        self.rule = rule or HexS2Rule()
+        self.progress = progress
+        self.n_qp = self.rule.n_qp
+        self.n_gauss = specimen.n_elements * self.n_qp
+        if model.n_points != self.n_gauss:
+            raise ValueError(f"model has {model.n_points} points, mesh has {self.n_gauss} "
+                             f"Gauss points ({specimen.n_elements} elements x {self.n_qp})")
+        self.asm = Assembler(specimen.conn, specimen.n_nodes, self.rule, bc.dirichlet_dofs,
+                             bc.pressure_facets)
+        self.x0 = specimen.nodes.copy()
+        self.u = np.zeros_like(self.x0)                 # committed total displacement
+        self.geom0 = volume_geometry(self.x0[specimen.conn], self.rule)
+        if np.any(self.geom0.detJ <= 0):
+            raise ElementInversion(np.flatnonzero((self.geom0.detJ <= 0).any(1)),
+                                   self.geom0.detJ.min(), n_qp=self.n_qp)
+        self.geom = self.geom0                          # committed configuration
+        self.f_body = (np.zeros(self.asm.n_dofs) if bc.body_force is None
+                       else self.asm.body_force(self.geom0, bc.body_force))
+        self.pressure = float(pressure)
+        self.top_uz = 0.0
+        self.grad_acc = np.zeros((self.n_gauss, 3, 3))  # Σ ∇Δu over committed steps
+        self.step_count = 0
+        self.trials_total = 0
+        self.records: list[StepRecord] = []
+        self.failure: FEMError | None = None
+        self.top_nodes = np.unique(bc.axial_dofs // 3)
+        self.top_area0 = specimen.facet_area("top", self.x0, self.rule)
+        self.height0 = specimen.height
+
+    # ---- state views -------------------------------------------------------------------
+    @property
+    def x(self) -> np.ndarray:
+        """Current (committed) nodal coordinates."""
+        return self.x0 + self.u
+
+    @property
+    def stress(self) -> np.ndarray:
+        return self.model.stress
+
+    @property
+    def strain(self) -> np.ndarray:
+        """Accumulated small-strain measure ε = Σ sym(∇Δu) (G,3,3), as the authors' code."""
+        return 0.5 * (self.grad_acc + self.grad_acc.transpose(0, 2, 1))
+
+    def gauss_points(self, x: np.ndarray | None = None) -> np.ndarray:
+        """Coordinates (G,3) of the Gauss points (element-major) on x (default current)."""
+        x = self.x if x is None else x
+        return np.einsum("qa,eai->eqi", self.rule.N, x[self.spec.conn]).reshape(-1, 3)
+
+    # ---- pieces --------------------------------------------------------------------------
+    def _solve(self, K, rhs) -> np.ndarray:
+        try:
+            if self.opt.linear_solver == "splu":
+                sol = sla.splu(K.tocsc(), permc_spec="COLAMD").solve(rhs)
+            else:
+                d = K.diagonal()
+                M = sla.LinearOperator(K.shape, matvec=lambda v: v / d)
+                sol, info = sla.bicgstab(K, rhs, rtol=self.opt.iterative_rtol, atol=0.0,
+                                         M=M, maxiter=20 * K.shape[0])
+                if info != 0:
+                    raise LinearSolverError(f"bicgstab did not converge (info={info})")
+        except RuntimeError as err:
+            if isinstance(err, FEMError):
+                raise
+            raise LinearSolverError(f"tangent system could not be solved: {err}") from err
+        if not np.all(np.isfinite(sol)):
+            raise LinearSolverError("tangent system gave a non-finite solution (singular?)")
+        return sol
+
+    def _check_geometry(self, x_trial, H) -> None:
+        if self.opt.updated_geometry:
+            detJ, ratio = jacobian_quality(x_trial[self.spec.conn], self.rule)
+        else:  # small strain: the accumulated deformation gradient must stay invertible
+            detJ = np.linalg.det(np.eye(3) + self.grad_acc + H).reshape(-1, self.n_qp)
+            ratio = np.where(detJ.max(1) > 0, detJ.min(1) / detJ.max(1), -np.inf)
+        bad = np.flatnonzero((detJ <= 0).any(axis=1))
+        if bad.size:
+            raise ElementInversion(bad, ratio[bad].min(), inverted=True, n_qp=self.n_qp)
+        bad = np.flatnonzero(ratio < self.opt.min_jacobian_ratio)
+        if bad.size:
+            raise ElementInversion(bad, ratio[bad].min(), inverted=False, n_qp=self.n_qp)
+
+    def _external(self, x, p) -> np.ndarray:
+        return self.asm.pressure_force(x, p) + self.f_body
+
+    def _converged(self, rf, rd, r_abs) -> bool:
+        o = self.opt
+        f_ok = rf <= o.rtol_force or r_abs <= o.atol_force
+        d_ok = rd <= o.rtol_disp
+        return {"force": f_ok, "disp": d_ok, "both": f_ok and d_ok, "either": f_ok or d_ok}[o.criterion]
+
+    def _attempt(self, dw: float, p_end: float, step: int, substep: int, frac: float) -> _Trial:
+        """Newton iterations for one (sub)increment from the committed state; no commit."""
+        o, asm, t0 = self.opt, self.asm, time.perf_counter()
+        upd = o.updated_geometry
+        x_n = self.x if upd else self.x0
+        D = self.bc.dirichlet_dofs
+        prescribed = np.zeros(asm.n_dofs)
+        prescribed[D] = dw * self.bc.dirichlet_pattern
+        # iteration 0: committed stress and tangent on x_n
+        x_load = x_n if (upd and o.pressure_stiffness) else None
+        R = self._external(x_n, p_end) - asm.internal_force(self.geom, self.model.stress)
+        K, lift = asm.stiffness(self.geom, self.model.tangent, x_load, p_end, prescribed)
+        du = prescribed.copy()
+        du[asm.free_dofs] = self._solve(K, R[asm.free_dofs] - lift)
+        rd = 1.0
+        fh, dh = [], []
+        for k in range(1, o.max_iter + 1):
+            U = du.reshape(-1, 3)
+            x_t = x_n + U if upd else x_n
+            H = asm.gradient(self.geom, U)
+            self._check_geometry(x_t, H)
+            resp = self.model.trial(H)
+            self.trials_total += 1
+            bad = ~(np.isfinite(resp.stress).all(axis=(1, 2))
+                    & np.isfinite(resp.tangent).reshape(self.n_gauss, -1).all(axis=1))
+            if bad.any():
+                raise NonFiniteResponse(np.flatnonzero(bad), n_qp=self.n_qp)
+            geom_t = volume_geometry(x_t[self.spec.conn], self.rule) if upd else self.geom
+            f_ext = self._external(x_t, p_end)
+            f_int = asm.internal_force(geom_t, resp.stress)
+            R = f_ext - f_int
+            r_abs = float(np.linalg.norm(R[asm.free_dofs]))
+            ref = max(float(np.linalg.norm(R[D])), float(np.linalg.norm(f_ext)))
+            rf = r_abs / ref if ref > 0 else (0.0 if r_abs == 0 else np.inf)
+            fh.append(rf)
+            dh.append(rd)
+            if self.progress is not None:
+                self.progress(IterationInfo(step, substep, frac, k, rf, rd,
+                                            time.perf_counter() - t0))
+            if self._converged(rf, rd, r_abs):
+                return _Trial(U.copy(), H, geom_t, x_t, f_int - f_ext, self.top_uz + dw,
+                              p_end, fh, dh)
+            if not np.isfinite(rf) or rf > o.divergence:
+                raise NotConverged(fh, "diverged")
+            if k == o.max_iter:
+                break
+            K, _ = asm.stiffness(geom_t, resp.tangent, x_t if (upd and o.pressure_stiffness)
+                                 else None, p_end)
+            delta = self._solve(K, R[asm.free_dofs])
+            du[asm.free_dofs] += delta
+            nu = np.linalg.norm(du)
+            rd = float(np.linalg.norm(delta) / nu) if nu > 0 else 0.0
+        raise NotConverged(fh)
+
+    def _commit(self, tr: _Trial, step, substep, frac, cuts, t0) -> StepRecord:
+        self.model.commit()
+        self.u += tr.du
+        if self.opt.updated_geometry:
+            self.geom = tr.geom
+        self.grad_acc += tr.H
+        self.top_uz, self.pressure = tr.top_uz, tr.pressure
+        rtop = tr.reaction_full.reshape(-1, 3)[self.top_nodes].sum(axis=0)
+        area = self.spec.facet_area("top", self.x if self.opt.updated_geometry else self.x0,
+                                    self.rule)
+        fa = -float(rtop[2])
+        rec = StepRecord(step, substep, frac, cuts, len(tr.force_hist), tr.force_hist,
+                         tr.disp_hist, rtop, fa, area, fa / self.top_area0, fa / area,
+                         -self.top_uz / self.height0, self.top_uz, self.pressure,
+                         time.perf_counter() - t0, self.trials_total)
+        self.records.append(rec)
+        return rec
+
+    # ---- drivers -------------------------------------------------------------------------
+    def solve_step(self, inc: Increment) -> list[StepRecord]:
+        """Apply one increment with automatic step cutting; returns the committed sub-steps."""
+        o = self.opt
+        step = self.step_count + 1
+        p_target = self.pressure if inc.pressure is None else float(inc.pressure)
+        remaining, size, cuts, substep, out = 1.0, 1.0, 0, 0, []
+        t0 = time.perf_counter()
+        while remaining > 1e-12:
+            f = min(size, remaining)
+            p_end = self.pressure + (f / remaining) * (p_target - self.pressure)
+            try:
+                tr = self._attempt(f * inc.top_uz, p_end, step, substep, f)
+            except FEMError as err:
+                cuts += 1
+                size = 0.5 * f
+                if cuts > o.max_cuts or size < o.min_step_fraction:
+                    last = (f"step {self.records[-1].step}" if self.records else "the initial state")
+                    err.args = (f"step {step}: {err.args[0]} — gave up after {cuts - 1} cut(s) "
+                                f"(sub-step {f:.4g} of the increment); last committed state "
+                                f"kept ({last}, axial strain {-self.top_uz / self.height0:.4%})",)
+                    err.step = step
+                    raise err
+                continue
+            out.append(self._commit(tr, step, substep, f, cuts, t0))
+            t0 = time.perf_counter()
+            remaining -= f
+            substep += 1
+        self.step_count = step
+        return out
+
+    def run_loading(self, increments: Iterable[Increment], on_failure: str = "raise",
+                    ) -> Iterator[StepRecord]:
+        """Apply the increments in turn, yielding every committed (sub)step record.
+
+        on_failure: ``"raise"`` re-raises a :class:`FEMError` after the committed steps were
+        yielded; ``"stop"`` stores it in ``self.failure`` and ends the iteration cleanly.
+        """
+        for inc in increments:
+            try:
+                recs = self.solve_step(inc)
+            except FEMError as err:
+                if on_failure == "stop":
+                    self.failure = err
+                    return
+                raise
+            yield from recs
