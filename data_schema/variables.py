@@ -1,0 +1,236 @@
+"""The registry: every stored variable with its name, shape, dtype, units and meaning.
+
+Conventions (fixed here, for every file the project writes):
+
+* SI units; ``units`` is a UDUNITS-style string: ``"Pa"``, ``"m"``, ``"s"``, ``"rad"``,
+  ``"1"`` for a dimensionless quantity and ``""`` for identifiers, counters of things that are
+  not quantities, and flags.
+* Stored stress and strain tensors are tension positive (the code's convention, paper eq. 6
+  remark). The scalar invariants of the element-test history (``p``, ``volumetric_strain``,
+  ``axial_strain``) are compression positive, as the paper plots them (eqs. 7-8).
+* Tensors are stored whole: (3, 3) and (3, 3, 3, 3), never Voigt vectors. Index order:
+  ``grad_du[i, j] = d(Δu_i)/d(x_j)``; ``tangent[i, j, k, l] = dσ_ij / d(∇Δu)_kl``.
+* Every variable has a leading row dimension in files: ``record`` for a record file
+  (one row per RVE solve) and ``increment`` for a history file (one row per increment).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+SCHEMA_VERSION = "1.0"
+"""Schema version "major.minor": minor releases only add variables; major ones break."""
+
+DTYPES = ("float64", "int64", "bool", "str")
+TENSOR_DIMS = ("i", "j", "k", "l")
+
+
+@dataclass(frozen=True)
+class Variable:
+    """One stored variable. ``shape`` is the shape of one row (without the row dimension)."""
+
+    name: str
+    shape: tuple[int, ...]
+    dtype: str            # one of DTYPES
+    units: str
+    description: str
+    required: bool
+    finite: bool = False     # values must be finite (no NaN/inf) in every stored row
+    symmetric: bool = False  # rank 2: X_ij = X_ji; rank 4: major and minor symmetric
+    equation: str = ""       # paper equation, e.g. "eq. 9"
+
+    def __post_init__(self):
+        if self.dtype not in DTYPES:
+            raise ValueError(f"{self.name}: dtype must be one of {DTYPES}, got {self.dtype!r}")
+        if len(self.shape) > len(TENSOR_DIMS):
+            raise ValueError(f"{self.name}: at most {len(TENSOR_DIMS)} tensor dimensions")
+
+    @property
+    def dims(self) -> tuple[str, ...]:
+        """Names of the per-row dimensions: () scalar, ("i",) vector, ("i","j") ..."""
+        return TENSOR_DIMS[: len(self.shape)]
+
+    @property
+    def numpy_dtype(self) -> np.dtype:
+        """The numpy dtype rows are held in (str -> object array of Python str)."""
+        return np.dtype(object) if self.dtype == "str" else np.dtype(self.dtype)
+
+
+@dataclass(frozen=True)
+class Kind:
+    """A record kind: its row dimension, the file layout and its variables."""
+
+    name: str
+    row_dim: str          # "record" or "increment"
+    layout: str           # "records" (HDF5 via RecordWriter) or "netcdf" (xarray history)
+    description: str
+    variables: dict       # name -> Variable, in storage order
+
+
+# --------------------------------------------------------------------------- definitions
+def _v(name, shape, dtype, units, description, required=True, finite=False,
+       symmetric=False, equation=""):
+    return Variable(name, tuple(shape), dtype, units, description, required, finite,
+                    symmetric, equation)
+
+
+def _diagnostics(when: str, suffix: str = "", state_only: bool = False):
+    """The optional microstructure diagnostics (stored only when asked for)."""
+    out = [
+        _v("void_ratio" + suffix, (), "float64", "1",
+           f"void ratio e = V_voids / V_solids of the RVE {when}", required=False),
+        _v("fabric" + suffix, (3, 3), "float64", "1",
+           f"contact-normal fabric tensor φ = (1/N_c) Σ n^c ⊗ n^c {when}; trace 1",
+           required=False, symmetric=True, equation="eq. 14"),
+    ]
+    if state_only:
+        return out
+    return out + [
+        _v("fabric_anisotropy", (), "float64", "1",
+           f"fabric anisotropy intensity F_a = sqrt(3/2 F:F), deviatoric fabric "
+           f"F = 15/2 dev φ, {when}", required=False, equation="eq. 15"),
+        _v("mean_rotation", (3,), "float64", "rad",
+           f"accumulated average particle rotation θ = (1/N_p) Σ θ^p (x, y, z), {when}",
+           required=False, equation="eq. 16"),
+        _v("coordination_number", (), "float64", "1",
+           f"mean coordination number 2 N_c / N_p {when}", required=False),
+        _v("unbalanced_force", (), "float64", "1",
+           f"YADE unbalanced force (mean resultant force on bodies / mean contact force) "
+           f"{when}", required=False),
+    ]
+
+
+_RVE_SOLVE = [
+    _v("run_id", (), "str", "", "identifier of the coupled run or of the dataset"),
+    _v("path_id", (), "int64", "",
+       "strain-path / sample id in batch datasets; -1 in coupled runs"),
+    _v("step", (), "int64", "",
+       "load step (coupled) or increment along the strain path (datasets), 0-based"),
+    _v("iteration", (), "int64", "",
+       "Newton iteration within the step, 0-based (0 in datasets)"),
+    _v("gauss_point", (), "int64", "",
+       "global Gauss point index (coupled); -1 when not applicable"),
+    _v("gauss_xyz", (3,), "float64", "m",
+       "Gauss point coordinates in the start-of-step configuration; NaN when not applicable"),
+    _v("rve_id", (), "str", "", "RVE packing identifier (hash of the cached packing file)"),
+    _v("grad_du", (3, 3), "float64", "1",
+       "displacement-gradient increment ∇Δu applied over the solve, d(Δu_i)/d(x_j) on the "
+       "start-of-step configuration, rotation included", finite=True),
+    _v("stress_before", (3, 3), "float64", "Pa",
+       "Cauchy stress at the start of the solve (committed state), tension positive",
+       finite=True, equation="eq. 6"),
+    _v("stress", (3, 3), "float64", "Pa",
+       "homogenized Cauchy stress after the solve (Love formula), tension positive",
+       finite=True, equation="eq. 6"),
+    _v("tangent", (3, 3, 3, 3), "float64", "Pa",
+       "homogenized tangent D_ijkl = dσ_ij / d(∇Δu)_kl after the solve; major and minor "
+       "symmetric", finite=True, symmetric=True, equation="eq. 9"),
+    _v("dem_steps", (), "int64", "", "number of DEM time steps of the solve"),
+    _v("seconds", (), "float64", "s", "wall-clock time of the solve"),
+    _v("worker", (), "int64", "", "worker (process / MPI rank) that ran the solve"),
+    _v("committed", (), "bool", "",
+       "true if this solve's end state became the committed state of its Gauss point"),
+    _v("used_predictor", (), "bool", "",
+       "true if the solve was warm-started from the surrogate predictor"),
+    *_diagnostics("after the solve"),
+    *_diagnostics("at the start of the solve (state before)", "_before", state_only=True),
+]
+
+_RVE_HISTORY = [
+    _v("axial_strain", (), "float64", "1",
+       "axial strain ε_a = -strain[a, a] along the loading axis (root attr axial_axis), "
+       "compression positive", finite=True),
+    _v("p", (), "float64", "Pa", "mean stress p = -tr(σ)/3, compression positive",
+       finite=True, equation="eq. 7"),
+    _v("q", (), "float64", "Pa",
+       "deviatoric stress q = sqrt(3/2 s:s), s = dev of the symmetric part of σ; >= 0",
+       finite=True, equation="eq. 7"),
+    _v("volumetric_strain", (), "float64", "1",
+       "volumetric strain ε_v = -ΔV/V_0 since the start of the test, compression positive "
+       "(= -tr ε to first order)", finite=True, equation="eq. 8"),
+    _v("stress", (3, 3), "float64", "Pa", "homogenized Cauchy stress, tension positive",
+       finite=True, equation="eq. 6"),
+    _v("strain", (3, 3), "float64", "1",
+       "accumulated small strain ε = sym(∇u) since the start of the test, tension positive",
+       finite=True, symmetric=True, equation="eq. 8"),
+    _v("deviator", (), "float64", "Pa",
+       "signed deviator σ_a - σ_r = -(σ[a,a] - (σ[b,b] + σ[c,c])/2) along the loading axis a, "
+       "compression positive (q with the sign of the loading path, Fig. 13b)",
+       required=False),
+    _v("dem_steps", (), "int64", "", "DEM time steps since the start of the test",
+       required=False),
+    *_diagnostics("at the increment"),
+]
+
+_KINDS: dict[str, Kind] = {}
+
+
+def register_kind(name: str, row_dim: str, layout: str, description: str,
+                  variables: list[Variable]) -> Kind:
+    """Add a record kind (the way the schema grows; a new kind is a minor version)."""
+    if name in _KINDS:
+        raise ValueError(f"kind {name!r} is already registered")
+    if layout not in ("records", "netcdf"):
+        raise ValueError(f"layout must be 'records' or 'netcdf', got {layout!r}")
+    names = [v.name for v in variables]
+    if len(set(names)) != len(names):
+        raise ValueError(f"kind {name!r}: duplicate variable names")
+    kind = Kind(name, row_dim, layout, description, {v.name: v for v in variables})
+    _KINDS[name] = kind
+    return kind
+
+
+register_kind("rve_solve", "record", "records",
+              "one row per RVE solve (coupled log rve_log.h5, batch datasets)", _RVE_SOLVE)
+register_kind("rve_history", "increment", "netcdf",
+              "one row per increment of a pure-DEM element test (rve_test.nc)", _RVE_HISTORY)
+
+
+# --------------------------------------------------------------------------- look-ups
+def kinds() -> tuple[str, ...]:
+    """Names of the registered record kinds."""
+    return tuple(_KINDS)
+
+
+def get_kind(kind: str) -> Kind:
+    """The Kind called ``kind``; KeyError naming the known kinds otherwise."""
+    try:
+        return _KINDS[kind]
+    except (KeyError, TypeError):
+        raise KeyError(f"unknown kind {kind!r}; known kinds: {', '.join(_KINDS)}") from None
+
+
+def variable(name: str, kind: str) -> Variable:
+    """The Variable ``name`` of ``kind``; KeyError naming the allowed names otherwise."""
+    k = get_kind(kind)
+    try:
+        return k.variables[name]
+    except KeyError:
+        raise KeyError(f"unknown variable {name!r} for kind {kind!r}; allowed: "
+                       f"{', '.join(k.variables)}") from None
+
+
+def variables(kind: str, required: bool | None = None) -> tuple[Variable, ...]:
+    """All variables of ``kind`` (only required / only optional ones if ``required`` given)."""
+    vs = get_kind(kind).variables.values()
+    return tuple(v for v in vs if required is None or v.required == required)
+
+
+def optional_names(kind: str) -> tuple[str, ...]:
+    """Names of the optional (diagnostic) variables of ``kind``."""
+    return tuple(v.name for v in variables(kind, required=False))
+
+
+def parse_version(version) -> tuple[int, int]:
+    """ "1.0" -> (1, 0); ValueError if not "major.minor"."""
+    text = version.decode() if isinstance(version, bytes) else str(version)
+    parts = text.split(".")
+    if len(parts) != 2 or not all(p.isdigit() for p in parts):
+        raise ValueError(f"schema_version must be 'major.minor', got {text!r}")
+    return int(parts[0]), int(parts[1])
+
+
+def version_compatible(version) -> bool:
+    """True if a file of schema ``version`` can be read by this code (same major)."""
+    return parse_version(version)[0] == parse_version(SCHEMA_VERSION)[0]
