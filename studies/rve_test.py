@@ -40,7 +40,8 @@ def run_rve_test(spec: PackingSpec, test: ElementTest, out: Path, diagnostics=()
 
     hist = run_element_test(rve, test, diagnostics=diagnostics, progress=progress)
     rve.close()
-    data = {k: hist[k] for k in ("stress", "strain", *diagnostics)}
+    data = {k: hist[k] for k in ("stress", "strain", "volumetric_strain", "deviator",
+                                 "dem_steps", *diagnostics)}
     attrs = {"path": test.path, "confining": test.confining,
              "steps_per_strain": test.steps_per_strain, "packing_id": packing.id,
              "packing_void_ratio": packing.void_ratio, "dem_steps": int(hist["dem_steps"][-1]),

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .engine import RVE, check_diagnostics
-from .homogenization import deviatoric_stress, mean_stress, symmetric, volumetric_strain
+from .homogenization import deviatoric_stress, mean_stress, symmetric
 
 PATHS = ("ctc", "cte", "pbc")
 
@@ -41,7 +41,8 @@ def run_element_test(rve: RVE, test: ElementTest, diagnostics=(), progress=None)
 
     Returned arrays (one row per record, compression positive where noted):
     ``axial_strain`` (nominal, compression positive), ``p``, ``q`` (eq. 7),
-    ``volumetric_strain`` (−tr ε, eq. 8), ``stress`` (3×3, tension positive),
+    ``volumetric_strain`` (−ΔV/V₀; −tr ε to first order, eq. 8), ``deviator``
+    (σ_a − σ_r, signed), ``stress`` (3×3, tension positive),
     ``strain`` (3×3, ε = sym(F − I) of the cell, tension positive),
     ``dem_steps`` and any requested diagnostics.
     """
@@ -52,7 +53,8 @@ def run_element_test(rve: RVE, test: ElementTest, diagnostics=(), progress=None)
     goal_stress = (-test.confining, -test.confining, 0.0)
     rate = 1.0 / (test.steps_per_strain * rve.dt)
     every = max(1, int(round(test.record_every * test.steps_per_strain)))
-    hist: dict[str, list] = {k: [] for k in ("stress", "strain", "dem_steps", *diagnostics)}
+    hist: dict[str, list] = {k: [] for k in ("stress", "strain", "volume_ratio", "dem_steps",
+                                            *diagnostics)}
     total = [0]
 
     def record(r: RVE):
@@ -61,6 +63,7 @@ def run_element_test(rve: RVE, test: ElementTest, diagnostics=(), progress=None)
         f = r.cell_deformation()
         hist["stress"].append(s)
         hist["strain"].append(symmetric(f - np.eye(3)))
+        hist["volume_ratio"].append(np.linalg.det(f))
         hist["dem_steps"].append(total[0])
         for k, v in r.diagnostics(diagnostics).items():
             hist[k].append(v)
@@ -75,7 +78,8 @@ def run_element_test(rve: RVE, test: ElementTest, diagnostics=(), progress=None)
     out["axial_strain"] = -out["strain"][:, 2, 2]
     out["p"] = mean_stress(stress)
     out["q"] = deviatoric_stress(stress)
-    out["volumetric_strain"] = volumetric_strain(out["strain"])
+    out["volumetric_strain"] = 1.0 - out.pop("volume_ratio")  # −ΔV/V₀, the schema's ε_v
+    out["deviator"] = deviator_signed(stress)
     return out
 
 

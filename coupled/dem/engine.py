@@ -288,8 +288,11 @@ class RVE:
         step_map = scipy.linalg.fractional_matrix_power(np.eye(3) + g, 1.0 / ns).real - np.eye(3)
         O.cell.velGrad = _matrix3(step_map / O.dt)
         _advance(O, ns)
+        # YADE's cell integrates the velocity gradient one step late (measured: after ns steps
+        # the cell has moved (ns-1)/ns of the way; one step with L = 0 completes it exactly)
         O.cell.velGrad = _yade().Matrix3.Zero
-        return ns
+        _advance(O, 1)
+        return ns + 1
 
     def solve(self, grad_du, diagnostics=()) -> SolveResult:
         """Apply ∇Δu and return stress, tangent and the diagnostics asked for."""
@@ -426,6 +429,9 @@ class RVE:
             maxStrainRate=y.Vector3(*[10 * max_strain_rate if m else max_strain_rate
                                       for m in stress_mask]),
             label="femxdem_mixed", doneHook="")
+        # a light cell follows the lateral stress closely: with YADE's default mass the
+        # confining stress drifts ~8% in a fast CTC, with 0.4% of the grains' mass ~0.5%
+        ctrl.mass = 0.004 * sum(b.state.mass for b in O.bodies)
         engines = list(O.engines)
         O.engines = engines[:-1] + [ctrl] + engines[-1:]
         steps = 0

@@ -1,0 +1,206 @@
+"""RVE engine on real YADE packings: homogenization against YADE, symmetries, objectivity,
+checkpoints, several scenes in one process, consolidation targets, input checks."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from coupled.dem import homogenization as H
+from coupled.dem.engine import RVE, steps_for_increment
+from rve_sampling.packing import PackingSpec, UnreachableTarget, prepare_packing
+
+SHEAR = np.array([[0.0, 4e-4, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, -6e-4]])
+PAIRS = [(0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1)]  # YADE's Voigt order
+
+
+@pytest.fixture
+def sheared(dense300):
+    """A 300-particle RVE after a shear increment, so contacts carry shear forces."""
+    rve = RVE(dense300.path)
+    rve.solve(SHEAR)
+    yield rve
+    rve.close()
+
+
+def rel(a, b):
+    return np.abs(a - b).max() / np.abs(b).max()
+
+
+def test_love_stress_equals_yade(sheared):
+    c = sheared.contacts()
+    assert len(c) > 300 and np.abs(c.shear_force).max() > 0
+    own = H.love_stress(c, sheared.volume)
+    assert rel(own, sheared.love_stress_yade()) < 1e-9
+    raw, _ = sheared.yade_stress_and_tangent_raw()
+    assert rel(own, raw) < 1e-9
+
+
+def test_tangent_equals_yade_getStressAndTangent(sheared):
+    c = sheared.contacts()
+    own = H.homogenized_tangent(c, sheared.volume)
+    _, raw6 = sheared.yade_stress_and_tangent_raw()
+    # entry by entry against YADE's upper triangle, independent of our 6x6 -> 3x3x3x3 map
+    for a, (i, j) in enumerate(PAIRS):
+        for b, (k, l) in enumerate(PAIRS):
+            if b >= a:
+                assert abs(own[i, j, k, l] - raw6[a, b]) <= 1e-9 * np.abs(raw6).max()
+    _, full = sheared.stress_and_tangent()
+    assert rel(own, full) < 1e-9
+
+
+def test_tangent_has_major_and_minor_symmetries(sheared):
+    _, d = sheared.stress_and_tangent()
+    scale = np.abs(d).max()
+    assert np.abs(d - d.transpose(2, 3, 0, 1)).max() <= 1e-12 * scale  # major
+    assert np.abs(d - d.transpose(1, 0, 2, 3)).max() <= 1e-12 * scale  # minor (ij)
+    assert np.abs(d - d.transpose(0, 1, 3, 2)).max() <= 1e-12 * scale  # minor (kl)
+    # positive on symmetric strains: the contact springs store energy
+    eps = np.array([[1e-4, 2e-5, 0], [2e-5, -3e-4, 1e-5], [0, 1e-5, 2e-4]])
+    assert np.einsum("ij,ijkl,kl->", eps, d, eps) > 0
+
+
+def test_contact_stiffness_follows_eq10(dense300):
+    """k_n = E_c r*, r* = 2 r1 r2 / (r1 + r2), k_t = ν_c k_n (eq. 10)."""
+    rve = RVE(dense300.path)
+    c = rve.contacts()
+    r = rve.radii
+    rstar = 2 * r[c.ids[:, 0]] * r[c.ids[:, 1]] / (r[c.ids[:, 0]] + r[c.ids[:, 1]])
+    np.testing.assert_allclose(c.kn, 6e8 * rstar, rtol=1e-12)
+    np.testing.assert_allclose(c.ks, 0.8 * c.kn, rtol=1e-12)
+    rve.close()
+
+
+def test_increment_maps_cell_exactly(dense300):
+    """The cell ends at (I + ∇Δu)·h₀ whatever the number of DEM steps."""
+    rve = RVE(dense300.path)
+    h0 = rve.cell
+    g = np.array([[1e-3, 2e-3, 0.0], [-5e-4, 0.0, 1e-3], [0.0, 3e-4, -2e-3]])
+    rve.apply_increment(g)
+    # to 1e-6 of the increment itself (a plain L = ∇Δu/(ns dt) misses it by ~1/ns)
+    err = np.abs(rve.cell - (np.eye(3) + g) @ h0).max() / np.abs(g @ h0).max()
+    assert err < 1e-6
+    rve.run_steps(3)  # and nothing of the increment leaks into later steps
+    assert np.abs(rve.cell - (np.eye(3) + g) @ h0).max() / np.abs(g @ h0).max() < 1e-6
+    rve.close()
+
+
+def test_steps_rule():
+    g = np.zeros((3, 3))
+    g[2, 2] = -1e-3
+    assert steps_for_increment(g, 1e5, 2) == 100
+    assert steps_for_increment(g * 1e-3, 1e5, 2) == 2
+
+
+def test_pure_rotation_keeps_p_and_q(dense300):
+    rve = RVE(dense300.path, min_steps=200)
+    s0, _ = rve.stress_and_tangent()
+    theta = 0.05
+    c, s = np.cos(theta), np.sin(theta)
+    rot = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])  # about y, as in a PBC shear band
+    res = rve.solve(rot - np.eye(3))
+    p0, q0 = H.mean_stress(s0), H.deviatoric_stress(s0)
+    p1, q1 = H.mean_stress(res.stress), H.deviatoric_stress(res.stress)
+    assert abs(p1 - p0) <= 0.01 * p0
+    assert abs(q1 - q0) <= 0.01 * p0  # q0 is small (isotropic packing): measure against p0
+    # and the stress turned with the cell: σ ≈ R σ0 Rᵀ
+    assert rel(res.stress, rot @ s0 @ rot.T) < 0.02
+    rve.close()
+
+
+def test_restore_then_solve_repeats_bit_for_bit(dense300):
+    rve = RVE(dense300.path)
+    rve.checkpoint()
+    first = rve.solve(SHEAR, diagnostics=("void_ratio", "fabric"))
+    rve.restore()
+    again = rve.solve(SHEAR, diagnostics=("void_ratio", "fabric"))
+    assert np.array_equal(first.stress, again.stress)
+    assert np.array_equal(first.tangent, again.tangent)
+    assert first.diagnostics["void_ratio"] == again.diagnostics["void_ratio"]
+    assert np.array_equal(first.diagnostics["fabric"], again.diagnostics["fabric"])
+    rve.close()
+
+
+def test_two_rves_in_one_process_do_not_disturb(dense300, dense100):
+    alone = RVE(dense300.path)
+    ref = [alone.solve(SHEAR).stress for _ in range(2)]
+    alone.close()
+    a, b = RVE(dense300.path), RVE(dense100.path)
+    out = []
+    for _ in range(2):
+        b.solve(-SHEAR.T * 3)
+        out.append(a.solve(SHEAR).stress)
+        b.checkpoint()
+        b.solve(SHEAR)
+        b.restore()
+    assert all(np.array_equal(x, y) for x, y in zip(ref, out))
+    assert a.n_particles == 300 and b.n_particles == 100
+    a.close()
+    b.close()
+
+
+def test_diagnostics_follow_their_formulas(sheared):
+    d = sheared.diagnostics(("void_ratio", "fabric", "fabric_anisotropy", "coordination_number",
+                             "mean_rotation"))
+    vs = 4 / 3 * np.pi * np.sum(sheared.radii ** 3)
+    assert d["void_ratio"] == pytest.approx((sheared.volume - vs) / vs, rel=1e-12)
+    assert np.trace(d["fabric"]) == pytest.approx(1.0, abs=1e-12)
+    assert 0 <= d["fabric_anisotropy"] < 1.0
+    c = sheared.contacts()
+    active = np.linalg.norm(c.normal_force, axis=1) > 0
+    assert d["coordination_number"] == pytest.approx(2 * active.sum() / 300)
+    assert d["mean_rotation"].shape == (3,) and np.all(np.isfinite(d["mean_rotation"]))
+    assert sheared.diagnostics(()) == {}
+    with pytest.raises(ValueError, match="allowed"):
+        sheared.diagnostics(("porosity",))
+
+
+def test_consolidation_targets_dense_and_loose(packing_cache):
+    for e0, seed in ((0.528, 11), (0.707, 12)):
+        spec = PackingSpec(n_particles=150, void_ratio=e0, seed=seed)
+        p = prepare_packing(spec, packing_cache)
+        assert abs(p.void_ratio - e0) <= 0.01, (e0, p)
+        assert abs(p.pressure - 1e5) <= 0.02 * 1e5
+        assert p.unbalanced_force <= 0.01
+        rve = RVE(p.path)  # what was saved is what the RVE holds
+        s, _ = rve.stress_and_tangent()
+        assert abs(H.mean_stress(s) - 1e5) <= 0.02e5
+        assert abs(H.void_ratio(rve.volume, rve.radii) - e0) <= 0.01
+        rve.close()
+        t0 = time.perf_counter()
+        again = prepare_packing(spec, packing_cache)
+        assert again.from_cache and again.path == p.path and time.perf_counter() - t0 < 1.0
+
+
+def test_unreachable_void_ratio_names_the_range(packing_cache):
+    with pytest.raises(UnreachableTarget, match=r"reached e in \[0\.\d+, 0\.\d+\]"):
+        prepare_packing(PackingSpec(n_particles=60, void_ratio=0.40, seed=5), packing_cache)
+
+
+@pytest.mark.parametrize("kwargs, field", [
+    (dict(n_particles=5), "rve.particles"),
+    (dict(radius_min=-1e-3), "rve.radius_min"),
+    (dict(radius_min=5e-3, radius_max=4e-3), "rve.radius_min"),
+    (dict(void_ratio=2.5), "rve.void_ratio"),
+    (dict(void_ratio=float("nan")), "rve.void_ratio"),
+    (dict(pressure=-1.0), "rve.pressure"),
+    (dict(distribution="gaussian"), "rve.distribution"),
+])
+def test_bad_packing_input_is_refused_before_any_dem(kwargs, field):
+    with pytest.raises(ValueError, match=field.replace(".", r"\.")):
+        PackingSpec(**kwargs)
+
+
+@pytest.mark.parametrize("g, words", [
+    (np.full((3, 3), np.nan), "finite"),
+    (np.eye(2), "shape"),
+    (-2 * np.eye(3), "inverts"),
+])
+def test_bad_increment_is_refused(dense100, g, words):
+    rve = RVE(dense100.path)
+    it = rve.iteration
+    with pytest.raises(ValueError, match=words):
+        rve.apply_increment(g)
+    assert rve.iteration == it  # no DEM step ran
+    rve.close()
