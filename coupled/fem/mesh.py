@@ -312,6 +312,6 @@ def perturb_interior(spec: Specimen, amplitude: float = 0.15, seed: int = 0,
         x[m] += 0.5 * (move[e[:, 0]] + move[e[:, 1]])
         x[m] += 0.5 * amplitude * lm[:, None] * rng.uniform(-1, 1, (len(m), 3))
     out = spec.with_nodes(x)
-    if volume_geometry(x[spec.conn], HexS2Rule()).detJ.min() <= 0:
+    if volume_geometry(x[spec.conn], HexS2Rule(3)).detJ.min() <= 0:
         raise ValueError("perturbation too large: an element inverted")
     return out

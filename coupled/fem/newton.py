@@ -205,9 +205,10 @@ class Solver:
         self.x0 = specimen.nodes.copy()
         self.u = np.zeros_like(self.x0)                 # committed total displacement
         self.geom0 = volume_geometry(self.x0[specimen.conn], self.rule)
-        if np.any(self.geom0.detJ <= 0):
-            raise ElementInversion(np.flatnonzero((self.geom0.detJ <= 0).any(1)),
-                                   self.geom0.detJ.min(), n_qp=self.n_qp)
+        detJ, ratio = jacobian_quality(self.x0[specimen.conn], self.rule)
+        if np.any(detJ <= 0):
+            bad = np.flatnonzero((detJ <= 0).any(1))
+            raise ElementInversion(bad, ratio[bad].min(), n_qp=self.n_qp)
         self.geom = self.geom0                          # committed configuration
         self.f_body = (np.zeros(self.asm.n_dofs) if bc.body_force is None
                        else self.asm.body_force(self.geom0, bc.body_force))
