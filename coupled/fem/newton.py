@@ -43,16 +43,19 @@ class FEMError(RuntimeError):
 
 
 class ElementInversion(FEMError):
-    """det J ≤ 0 (inverted) or a Jacobian ratio below the threshold (badly distorted)."""
+    """det J ≤ 0 at a Gauss point (inverted) or a per-element Jacobian ratio min/max det J
+    below ``min_jacobian_ratio`` (badly distorted).  ``value`` is the smallest volume ratio
+    det F = det J / det J_ref (inverted) or the smallest Jacobian ratio (distorted)."""
 
-    def __init__(self, elements, min_ratio, inverted=True, n_qp=8):
+    def __init__(self, elements, value, inverted=True, n_qp=8):
         self.elements = np.asarray(elements)
-        self.min_ratio = float(min_ratio)
+        self.value = float(value)
         self.inverted = inverted
-        what = "inverted (det J <= 0)" if inverted else "badly distorted"
+        what = ("inverted (det J <= 0), min det F %.3g" % self.value if inverted
+                else "badly distorted, min Jacobian ratio %.3g" % self.value)
         shown = ", ".join(map(str, self.elements[:10])) + (" ..." if self.elements.size > 10 else "")
         super().__init__(f"{self.elements.size} element(s) {what}: elements [{shown}] "
-                         f"(Gauss points e*{n_qp}+q); min det J ratio {self.min_ratio:.3g}")
+                         f"(Gauss points e*{n_qp}+q)")
 
 
 class NonFiniteResponse(FEMError):
@@ -205,10 +208,9 @@ class Solver:
         self.x0 = specimen.nodes.copy()
         self.u = np.zeros_like(self.x0)                 # committed total displacement
         self.geom0 = volume_geometry(self.x0[specimen.conn], self.rule)
-        detJ, ratio = jacobian_quality(self.x0[specimen.conn], self.rule)
-        if np.any(detJ <= 0):
-            bad = np.flatnonzero((detJ <= 0).any(1))
-            raise ElementInversion(bad, ratio[bad].min(), n_qp=self.n_qp)
+        if np.any(self.geom0.detJ <= 0):
+            bad = np.flatnonzero((self.geom0.detJ <= 0).any(1))
+            raise ElementInversion(bad, self.geom0.detJ.min(), n_qp=self.n_qp)
         self.geom = self.geom0                          # committed configuration
         self.f_body = (np.zeros(self.asm.n_dofs) if bc.body_force is None
                        else self.asm.body_force(self.geom0, bc.body_force))
@@ -261,17 +263,23 @@ class Solver:
             raise LinearSolverError(f"tangent system could not be solved: {err}") from err
         if not np.all(np.isfinite(sol)):
             raise LinearSolverError("tangent system gave a non-finite solution (singular?)")
+        nb = np.linalg.norm(rhs)
+        if nb > 0 and np.linalg.norm(K @ sol - rhs) > 1e-6 * nb:
+            raise LinearSolverError("tangent system is (nearly) singular: check the boundary "
+                                    "conditions; with 2x2x2 points a mesh needs >= 2 elements "
+                                    "across (zero-energy modes)")
         return sol
 
     def _check_geometry(self, x_trial, H) -> None:
         if self.opt.updated_geometry:
             detJ, ratio = jacobian_quality(x_trial[self.spec.conn], self.rule)
+            detF = detJ / self.geom0.detJ
         else:  # small strain: the accumulated deformation gradient must stay invertible
-            detJ = np.linalg.det(np.eye(3) + self.grad_acc + H).reshape(-1, self.n_qp)
-            ratio = np.where(detJ.max(1) > 0, detJ.min(1) / detJ.max(1), -np.inf)
-        bad = np.flatnonzero((detJ <= 0).any(axis=1))
+            detF = np.linalg.det(np.eye(3) + self.grad_acc + H).reshape(-1, self.n_qp)
+            ratio = np.where(detF.max(1) > 0, detF.min(1) / detF.max(1), -np.inf)
+        bad = np.flatnonzero((detF <= 0).any(axis=1))
         if bad.size:
-            raise ElementInversion(bad, ratio[bad].min(), inverted=True, n_qp=self.n_qp)
+            raise ElementInversion(bad, detF[bad].min(), inverted=True, n_qp=self.n_qp)
         bad = np.flatnonzero(ratio < self.opt.min_jacobian_ratio)
         if bad.size:
             raise ElementInversion(bad, ratio[bad].min(), inverted=False, n_qp=self.n_qp)
@@ -360,10 +368,14 @@ class Solver:
     # ---- drivers -------------------------------------------------------------------------
     def solve_step(self, inc: Increment) -> list[StepRecord]:
         """Apply one increment with automatic step cutting; returns the committed sub-steps."""
+        return list(self.iter_step(inc))
+
+    def iter_step(self, inc: Increment) -> Iterator[StepRecord]:
+        """As :meth:`solve_step`, yielding each sub-step record as soon as it is committed."""
         o = self.opt
         step = self.step_count + 1
         p_target = self.pressure if inc.pressure is None else float(inc.pressure)
-        remaining, size, cuts, substep, out = 1.0, 1.0, 0, 0, []
+        remaining, size, cuts, substep = 1.0, 1.0, 0, 0
         t0 = time.perf_counter()
         while remaining > 1e-12:
             f = min(size, remaining)
@@ -375,32 +387,33 @@ class Solver:
                 size = 0.5 * f
                 if cuts > o.max_cuts or size < o.min_step_fraction:
                     last = (f"step {self.records[-1].step}" if self.records else "the initial state")
+                    strain = -self.top_uz / self.height0 + 0.0
                     err.args = (f"step {step}: {err.args[0]} — gave up after {cuts - 1} cut(s) "
                                 f"(sub-step {f:.4g} of the increment); last committed state "
-                                f"kept ({last}, axial strain {-self.top_uz / self.height0:.4%})",)
+                                f"kept ({last}, axial strain {strain:.4%})",)
                     err.step = step
                     raise err
                 continue
-            out.append(self._commit(tr, step, substep, f, cuts, t0))
+            rec = self._commit(tr, step, substep, f, cuts, t0)
             t0 = time.perf_counter()
             remaining -= f
             substep += 1
-        self.step_count = step
-        return out
+            if remaining <= 1e-12:
+                self.step_count = step
+            yield rec
 
     def run_loading(self, increments: Iterable[Increment], on_failure: str = "raise",
                     ) -> Iterator[StepRecord]:
         """Apply the increments in turn, yielding every committed (sub)step record.
 
-        on_failure: ``"raise"`` re-raises a :class:`FEMError` after the committed steps were
-        yielded; ``"stop"`` stores it in ``self.failure`` and ends the iteration cleanly.
+        on_failure: ``"raise"`` re-raises a :class:`FEMError` (every committed sub-step has
+        been yielded before); ``"stop"`` stores it in ``self.failure`` and ends cleanly.
         """
         for inc in increments:
             try:
-                recs = self.solve_step(inc)
+                yield from self.iter_step(inc)
             except FEMError as err:
                 if on_failure == "stop":
                     self.failure = err
                     return
                 raise
-            yield from recs

@@ -1,0 +1,220 @@
+"""Newton–Raphson, boundary conditions and failure handling."""
+import numpy as np
+import pytest
+
+from coupled.fem import (ElementInversion, FEMError, Increment, LinearElastic, NonFiniteResponse,
+                         NotConverged, PressureDependentElastic, Solver, SolverOptions,
+                         axial_loading, cube_mesh, cylinder_mesh, perturb_interior, platen_bc,
+                         project_to_nodes)
+
+P0 = 1e5
+
+
+def _solver(spec, mat=None, bc=None, **opt):
+    mat = mat or PressureDependentElastic(spec.n_elements * 8, initial_stress=-P0 * np.eye(3))
+    return Solver(spec, mat, bc or platen_bc(spec), SolverOptions(**opt), pressure=P0)
+
+
+def test_newton_quadratic_convergence():
+    """Small-strain Newton with the exact tangent: r_{k+1} ≈ C r_k² (rough top, CTC-like)."""
+    s = _solver(cube_mesh(elements=(2, 2, 3)), updated_geometry=False, rtol_force=1e-12,
+                max_iter=20)
+    rec = s.solve_step(Increment(-0.01 * s.height0, 1.3e5))[0]
+    r = np.array(rec.force_residuals)
+    C = r[1:] / r[:-1] ** 2
+    print("relative force residuals", r)
+    print("r_{k+1}/r_k^2", C)
+    assert rec.cuts == 0 and r[-1] < 1e-12
+    big = r[:-1] > 1e-9            # before round-off takes over
+    assert big.sum() >= 4
+    c = C[big]
+    assert c.max() < 1.0 and c.max() / c.min() < 5     # bounded C: quadratic
+    assert r[-2] < 1e-9 and r[-3] > 1e-7                # one step from 1e-6-ish to ~1e-11
+
+
+def test_updated_geometry_converges_and_tracks_small_strain():
+    spec = cube_mesh(elements=(2, 2, 3))
+    res = {}
+    for upd in (False, True):
+        s = _solver(spec, updated_geometry=upd, rtol_force=1e-10, max_iter=40)
+        for _ in s.run_loading(axial_loading(s.height0, 0.002, 2, pressure=P0)):
+            pass
+        res[upd] = s.records[-1]
+        print(upd, [len(r.force_residuals) for r in s.records], s.records[-1].force_residuals)
+    a, b = res[False].nominal_axial_stress, res[True].nominal_axial_stress
+    assert abs(a - b) / abs(a) < 2e-2     # geometric effects at 0.2 % strain are small
+    assert abs(res[True].axial_strain - 0.002) < 1e-15
+
+
+def test_authors_displacement_criterion():
+    spec = cube_mesh(elements=(2, 2, 2))
+    mat = LinearElastic(50e6, 0.3, spec.n_elements * 8, initial_stress=-P0 * np.eye(3))
+    s = _solver(spec, mat, criterion="disp", rtol_disp=1e-8)
+    rec = s.solve_step(Increment(-1e-4))[0]
+    print("disp residuals", rec.disp_residuals, "force residuals", rec.force_residuals)
+    assert rec.disp_residuals[-1] <= 1e-8 < rec.disp_residuals[-2]
+    assert rec.iterations >= 2 and rec.force_residuals[-1] < 1e-6
+
+
+def test_step_cutting_rescues_large_increment():
+    spec = cube_mesh(elements=(2, 2, 3))
+    big = Increment(-0.04 * spec.height, 1e5)
+    strict = dict(updated_geometry=False, rtol_force=1e-9, max_iter=6)
+    s0 = _solver(spec, max_cuts=0, **strict)
+    with pytest.raises(NotConverged):
+        s0.solve_step(big)
+    assert s0.records == [] and np.all(s0.u == 0)
+    s = _solver(spec, max_cuts=6, **strict)
+    recs = s.solve_step(big)
+    print("sub-step fractions", [r.fraction for r in recs], "cuts", recs[-1].cuts)
+    assert recs[-1].cuts >= 1 and len(recs) >= 2
+    assert sum(r.fraction for r in recs) == pytest.approx(1.0)
+    assert s.top_uz == pytest.approx(big.top_uz)
+    # each converged sub-step was committed: replaying the same sub-steps gives the same state
+    ref = _solver(spec, **strict)
+    for r in recs:
+        ref.solve_step(Increment(r.fraction * big.top_uz, r.pressure))
+    np.testing.assert_allclose(ref.u, s.u, rtol=0, atol=1e-12 * spec.height)
+    np.testing.assert_allclose(ref.stress, s.stress, rtol=1e-10)
+    assert [r.cuts for r in recs] == sorted(r.cuts for r in recs)
+
+
+def test_inverted_element_is_reported_state_kept():
+    spec = cube_mesh(elements=(2, 2, 2))
+    mat = LinearElastic(50e6, 0.3, spec.n_elements * 8)
+    s = Solver(spec, mat, platen_bc(spec), SolverOptions(max_cuts=0))
+    stress0 = mat.stress.copy()
+    with pytest.raises(ElementInversion) as info:
+        s.solve_step(Increment(-1.3 * spec.height))
+    msg = str(info.value)
+    print(msg)
+    assert "inverted" in msg and "elements [" in msg and "last committed state kept" in msg
+    assert info.value.inverted and info.value.value <= 0
+    assert info.value.elements.size >= 1
+    assert np.all(s.u == 0) and np.array_equal(mat.stress, stress0) and s.records == []
+    # with cutting allowed the run goes as far as it can, then stops cleanly
+    s = Solver(spec, LinearElastic(50e6, 0.3, spec.n_elements * 8), platen_bc(spec),
+               SolverOptions(max_cuts=12, min_step_fraction=1e-4))
+    recs = list(s.run_loading([Increment(-1.3 * spec.height)], on_failure="stop"))
+    print(s.failure)
+    assert isinstance(s.failure, ElementInversion) and recs and s.records == recs
+    assert np.all(np.isfinite(s.u)) and np.all(np.isfinite(s.stress))
+    assert 0.3 < recs[-1].axial_strain < 1.3
+    print("stopped at axial strain", recs[-1].axial_strain, "after", len(recs), "sub-steps")
+
+
+class _NaNAt(LinearElastic):
+    """Linear elastic, but Gauss point 13 returns NaN when strained."""
+
+    def trial(self, grad_du):
+        r = super().trial(grad_du)
+        r.stress[13] = np.nan
+        return r
+
+
+def test_non_finite_response_names_gauss_point():
+    spec = cube_mesh(elements=(2, 2, 2))
+    s = Solver(spec, _NaNAt(50e6, 0.3, spec.n_elements * 8), platen_bc(spec),
+               SolverOptions(max_cuts=1))
+    with pytest.raises(NonFiniteResponse) as info:
+        s.solve_step(Increment(-1e-4))
+    assert list(info.value.gauss_points) == [13] and "element 1, point 5" in str(info.value)
+    assert np.all(s.u == 0)
+
+
+def test_pbc_keeps_eps_yy_zero():
+    spec = cube_mesh(elements=(2, 3, 3))
+    s = _solver(spec, bc=platen_bc(spec, plane_strain=True), rtol_force=1e-10, max_iter=40)
+    for _ in s.run_loading(axial_loading(s.height0, 0.01, 2, pressure=P0)):
+        pass
+    eps = s.strain
+    print("max |eps_yy|", np.abs(eps[:, 1, 1]).max(), "max |eps_zz|", np.abs(eps[:, 2, 2]).max())
+    assert np.abs(eps[:, 1, 1]).max() < 1e-12 * np.abs(eps[:, 2, 2]).max()
+    # the same loading without the y constraint does strain in y (the test can fail)
+    c = _solver(spec, rtol_force=1e-10, max_iter=40)
+    for _ in c.run_loading(axial_loading(c.height0, 0.01, 2, pressure=P0)):
+        pass
+    assert np.abs(c.strain[:, 1, 1]).max() > 1e-3 * np.abs(c.strain[:, 2, 2]).max()
+
+
+@pytest.mark.parametrize("kind", ["cube", "cylinder"])
+def test_reaction_equals_integral_of_szz_on_top(kind):
+    """Rough top, lateral pressure (non-uniform stress): the platen reaction equals ∫σ_zz dA over
+    the top face (σ projected to the nodes), to discretization accuracy, improving with h."""
+    diffs = []
+    for n in (1, 2):
+        spec = (cube_mesh(elements=(2 * n, 2 * n, 3 * n)) if kind == "cube"
+                else cylinder_mesh(n_core=2 * n, n_ring=n, n_z=3 * n))
+        s = _solver(spec, rtol_force=1e-10, max_iter=40)
+        rec = s.solve_step(Increment(-0.005 * s.height0, P0))[-1]
+        szz = project_to_nodes(spec, s.stress[:, 2, 2], x=s.x)
+        f = spec.facets["top"]
+        from coupled.fem.element import facet_normals
+        nda = facet_normals(s.x[f], s.rule)
+        integral = np.einsum("qa,fa,fq->", s.rule.Nf, szz[f], nda[..., 2])
+        diffs.append(abs(integral + rec.axial_force) / rec.axial_force)
+        # exact global balance: top + bottom reactions + lateral pressure z-forces = 0
+        fz = s.asm.pressure_force(s.x, s.pressure).reshape(-1, 3)[:, 2].sum()
+        bot = np.unique(spec.facets["bottom"])
+        rb = (s.asm.internal_force(s.geom, s.stress) - s.asm.pressure_force(s.x, s.pressure)
+              ).reshape(-1, 3)[bot, 2].sum()
+        assert abs(rec.reaction_top[2] + rb - fz) < 1e-9 * rec.axial_force
+    print(kind, "relative |reaction - ∫σzz dA|", diffs)
+    assert diffs[1] < diffs[0] and diffs[1] < 0.02
+
+
+def test_follower_pressure_acts_on_current_faces():
+    """Large homogeneous compression (smooth platens, updated geometry): σ_xx = −p exactly on
+    the *current* faces; a load on the reference faces would miss by the area change."""
+    spec = perturb_interior(cube_mesh(elements=(2, 2, 2)), 0.15, 2)
+    s = _solver(spec, bc=platen_bc(spec, top="smooth", bottom="smooth"), rtol_force=1e-12,
+                max_iter=30)
+    for _ in s.run_loading(axial_loading(s.height0, 0.08, 4, pressure=1.5e5)):
+        pass
+    sig = s.stress
+    lat = s.x[:, 0].max() - s.x[:, 0].min()
+    print("lateral stretch", lat / 0.05, "sigma_xx", sig[:, 0, 0].min(), sig[:, 0, 0].max())
+    assert lat / 0.05 - 1 > 0.005
+    np.testing.assert_allclose(sig[:, 0, 0], -1.5e5, rtol=1e-9)
+    np.testing.assert_allclose(sig[:, 1, 1], -1.5e5, rtol=1e-9)
+    assert np.abs(sig[:, 0, 1]).max() < 1e-6 * 1.5e5
+
+
+def test_gravity_body_force_balance():
+    spec = cube_mesh(elements=(2, 2, 3))
+    rho = 2000.0
+    mat = LinearElastic(50e6, 0.3, spec.n_elements * 8)
+    s = Solver(spec, mat, platen_bc(spec, density=rho), SolverOptions(rtol_force=1e-10))
+    rec = s.solve_step(Increment(0.0))[-1]
+    bot = np.unique(spec.facets["bottom"])
+    r = (s.asm.internal_force(s.geom, s.stress) - s.f_body).reshape(-1, 3)
+    weight = rho * 9.81 * spec.volume()
+    assert abs(r[bot, 2].sum() + rec.reaction_top[2] - weight) < 1e-9 * weight
+    assert r[bot, 2].sum() > 0.4 * weight      # the bottom carries its share
+    # no gravity unless asked
+    assert platen_bc(spec).body_force is None
+
+
+def test_progress_callback_and_records():
+    spec = cube_mesh(elements=(2, 2, 2))
+    seen = []
+    s = Solver(spec, PressureDependentElastic(64, initial_stress=-P0 * np.eye(3)),
+               platen_bc(spec), SolverOptions(rtol_force=1e-8), pressure=P0,
+               progress=seen.append)
+    recs = list(s.run_loading(axial_loading(s.height0, 0.002, 2, pressure=P0)))
+    assert len(recs) == 2 and [r.step for r in recs] == [1, 2]
+    assert len(seen) == sum(r.iterations for r in recs)
+    assert seen[-1].step == 2 and seen[-1].force_residual == recs[-1].force_residuals[-1]
+    r = recs[-1]
+    assert r.axial_strain == pytest.approx(0.002)
+    assert r.nominal_axial_stress > P0 and r.top_area == pytest.approx(0.05 * 0.05)
+    gp = s.gauss_points(s.x0)
+    assert gp.shape == (64, 3)
+    assert np.all(gp[:8, 0] < 0.025) and np.all(gp[:8, 2] < 0.05)   # element 0's points first
+    with pytest.raises(ValueError):
+        Solver(spec, LinearElastic(1e7, 0.3, 10), platen_bc(spec))
+
+
+def test_fem_errors_share_base():
+    for cls in (ElementInversion, NonFiniteResponse, NotConverged):
+        assert issubclass(cls, FEMError)
