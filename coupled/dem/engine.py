@@ -131,7 +131,8 @@ class SolveResult:
     stress: np.ndarray
     tangent: np.ndarray
     dem_steps: int
-    seconds: float
+    seconds: float              # the whole solve: stepping, homogenization, diagnostics
+    step_seconds: float = 0.0   # DEM stepping alone
     diagnostics: dict = field(default_factory=dict)
 
 
@@ -275,6 +276,11 @@ class RVE:
     def from_bytes(self, data: bytes) -> None:
         self._activate().stringToScene(data)
 
+    def load_file(self, path: str | os.PathLike) -> None:
+        """Replace this RVE's state by a saved packing or RVE state file."""
+        self._activate().load(str(path))
+        self._has_checkpoint = False
+
     def save(self, path: str | os.PathLike) -> None:
         self._activate().save(str(path))
 
@@ -298,9 +304,10 @@ class RVE:
         """Apply ∇Δu and return stress, tangent and the diagnostics asked for."""
         t0 = time.perf_counter()
         ns = self.apply_increment(grad_du)
+        t1 = time.perf_counter()
         stress, tangent = self.stress_and_tangent()
         diag = self.diagnostics(diagnostics)
-        return SolveResult(stress, tangent, ns, time.perf_counter() - t0, diag)
+        return SolveResult(stress, tangent, ns, time.perf_counter() - t0, t1 - t0, diag)
 
     def run_steps(self, n: int) -> None:
         """Relax n DEM steps with the cell held fixed."""

@@ -1,0 +1,505 @@
+"""The RVE worker pool: one DEM packing per Gauss point, resident in worker processes.
+
+The master (the FEM) sees :class:`RVEPool`, which implements the constitutive interface of
+``coupled.constitutive``. Gauss points are sharded over workers in contiguous blocks; a
+Newton round sends each worker only its points' displacement-gradient increments and gets
+back stress and tangent (and, at commit, the diagnostics the scene asks for).
+
+Backends share one protocol, a list of ``(command, payload)`` per worker answered by
+:class:`RVEHost.handle`: ``SerialBackend`` (RVEs in this process), ``ProcessBackend``
+(local processes, default) and ``MPIBackend`` (mpi4py ranks). Each worker runs YADE
+single-threaded. Results do not depend on the backend or the number of workers: every RVE
+is computed on its own, from its own state, in the same order of operations.
+
+Two transports: ``resident`` (the design: RVEs stay in their worker between calls) and
+``serialized`` (the authors' FEMxDEM scheme: the master keeps every RVE as a serialized
+scene and ships it to a worker and back on every call), kept as the measured baseline.
+"""
+from __future__ import annotations
+
+import os
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .constitutive import Response
+
+# ============================================================================ worker side
+
+
+@dataclass(frozen=True)
+class RVEOptions:
+    """How every RVE of a run is driven (scene [rve] keys)."""
+
+    steps_per_strain: float = 1.0e5
+    min_steps: int = 2
+    update: str = "incremental"      # incremental | restore
+    restore_ratio: float = 0.5       # incremental: restore when |δ| > ratio·|∇Δu|
+    diagnostics: tuple = ()
+
+
+@dataclass(frozen=True)
+class Assignment:
+    gauss_point: int
+    packing: str      # path of the packing file the RVE starts from
+    rve_id: str
+
+
+def correction(g_new: np.ndarray, g_old: np.ndarray) -> np.ndarray:
+    """δ with (I + δ)(I + ∇Δu_old) = I + ∇Δu_new: the increment from the previous trial."""
+    eye = np.eye(3)
+    return (eye + g_new) @ np.linalg.inv(eye + g_old) - eye
+
+
+class RVEHost:
+    """The RVEs of one shard, resident in this process; answers the pool's commands."""
+
+    def __init__(self, worker: int = 0):
+        self.worker = worker
+        self.rves = {}        # gauss point -> RVE
+        self.applied = {}     # gauss point -> ∇Δu the RVE holds since its checkpoint
+        self.last = {}        # gauss point -> the last trial's result
+        self.options = RVEOptions()
+        self.restores = 0
+        self.scratch = None   # serialized transport: one scene reused for every call
+
+    def handle(self, cmd: str, payload):
+        return getattr(self, f"cmd_{cmd}")(payload)
+
+    # -- set-up and state files
+    def cmd_load(self, payload):
+        from .dem.engine import RVE
+        options, assignments = payload
+        self.options = options
+        out = {}
+        for a in assignments:
+            rve = RVE(a.packing, steps_per_strain=options.steps_per_strain,
+                      min_steps=options.min_steps, label=f"gp{a.gauss_point}")
+            rve.checkpoint()
+            self.rves[a.gauss_point] = rve
+            self.applied[a.gauss_point] = None
+            s, t = rve.stress_and_tangent()
+            out[a.gauss_point] = (s, t, rve.diagnostics(options.diagnostics))
+        return out
+
+    def cmd_save(self, folder):
+        for gp, rve in self.rves.items():
+            if self.applied[gp] is not None:
+                raise RuntimeError("save() between a trial and its commit")
+            rve.save(Path(folder) / f"gp{gp:06d}.yade.gz")
+        return len(self.rves)
+
+    def cmd_close(self, _):
+        for rve in self.rves.values():
+            rve.close()
+        self.rves.clear()
+        return True
+
+    # -- Newton rounds
+    def cmd_trial(self, increments: dict):
+        """Solve every point's ∇Δu from its committed state (see RVEOptions.update)."""
+        out = {}
+        for gp, g in increments.items():
+            rve, prev = self.rves[gp], self.applied[gp]
+            if prev is not None and np.array_equal(g, prev):
+                out[gp] = self.last[gp]          # the same trial again: nothing to do
+                continue
+            if prev is None:
+                res = rve.solve(g)
+            elif self.options.update == "incremental" and \
+                    np.abs(g - prev).max() <= self.options.restore_ratio * np.abs(g).max():
+                res = rve.solve(correction(g, prev))
+            else:
+                rve.restore()
+                self.restores += 1
+                res = rve.solve(g)
+            self.applied[gp] = g.copy()
+            self.last[gp] = (res.stress, res.tangent, res.dem_steps, res.seconds,
+                             res.step_seconds, self.worker)
+            out[gp] = self.last[gp]
+        return out
+
+    def cmd_commit(self, _):
+        """The last trials become the committed states; return the diagnostics asked for."""
+        out = {}
+        for gp, rve in self.rves.items():
+            rve.checkpoint()
+            self.applied[gp] = None
+            out[gp] = rve.diagnostics(self.options.diagnostics)
+        return out
+
+    def cmd_revert(self, _):
+        """Drop uncommitted trials (the RVEs go back to their checkpoints)."""
+        for gp, rve in self.rves.items():
+            if self.applied[gp] is not None:
+                rve.restore()
+                self.applied[gp] = None
+        return True
+
+    def cmd_stats(self, _):
+        return {"restores": self.restores, "rves": len(self.rves)}
+
+    # -- the authors' transport: a serialized scene in, a serialized scene out
+    def cmd_solve_serialized(self, payload):
+        """items: (gauss point, scene bytes or None to start from the packing file, packing,
+        ∇Δu or None for no deformation, want diagnostics)."""
+        from .dem.engine import RVE
+        options, items = payload
+        out = {}
+        for gp, blob, packing, g, want_diag in items:
+            t0 = time.perf_counter()
+            if self.scratch is None:
+                self.scratch = RVE(packing, steps_per_strain=options.steps_per_strain,
+                                   min_steps=options.min_steps, label="scratch")
+            if blob is None:
+                self.scratch.load_file(packing)
+            else:
+                self.scratch.from_bytes(blob)
+            steps, step_s = 0, 0.0
+            if g is None:
+                stress, tangent = self.scratch.stress_and_tangent()
+            else:
+                res = self.scratch.solve(g)
+                stress, tangent, steps, step_s = res.stress, res.tangent, res.dem_steps, res.step_seconds
+            diag = self.scratch.diagnostics(options.diagnostics) if want_diag else {}
+            out[gp] = (self.scratch.to_bytes(), stress, tangent, steps,
+                       time.perf_counter() - t0, step_s, self.worker, diag)
+        return out
+
+
+# ============================================================================ backends
+
+
+class WorkerError(RuntimeError):
+    """A worker raised: the message carries its traceback."""
+
+
+class WorkerDied(RuntimeError):
+    """A worker process ended (killed or crashed) in the middle of a round."""
+
+    def __init__(self, worker, detail=""):
+        self.worker = worker
+        super().__init__(f"worker {worker} died during a round{': ' + detail if detail else ''}")
+
+
+def _guarded(host: RVEHost, cmd, payload):
+    try:
+        return ("ok", host.handle(cmd, payload))
+    except Exception:  # the master re-raises with the worker's traceback
+        return ("error", traceback.format_exc())
+
+
+def _unwrap(worker, reply):
+    status, value = reply
+    if status != "ok":
+        raise WorkerError(f"worker {worker} failed:\n{value}")
+    return value
+
+
+class SerialBackend:
+    """RVEs in this process (one shard): for small scenes, tests, debugging."""
+
+    name = "serial"
+
+    def __init__(self):
+        self.hosts = [RVEHost(0)]
+
+    @property
+    def n_workers(self):
+        return 1
+
+    def call(self, messages):
+        return [_unwrap(i, _guarded(h, c, p)) for i, (h, (c, p)) in enumerate(zip(self.hosts, messages))]
+
+    def close(self):
+        self.call([("close", None)])
+
+
+def _process_worker(conn, worker):
+    os.environ["OMP_NUM_THREADS"] = "1"
+    host = RVEHost(worker)
+    while True:
+        try:
+            cmd, payload = conn.recv()
+        except EOFError:
+            return
+        reply = _guarded(host, cmd, payload)
+        conn.send(reply)
+        if cmd == "close":
+            return
+
+
+class ProcessBackend:
+    """Worker processes on this machine (spawned, so YADE never loads in the master)."""
+
+    name = "local"
+
+    def __init__(self, n_workers: int):
+        import multiprocessing as mp
+        ctx = mp.get_context("spawn")
+        self.conns, self.procs = [], []
+        env_before = os.environ.get("OMP_NUM_THREADS")
+        os.environ["OMP_NUM_THREADS"] = "1"
+        try:
+            for w in range(n_workers):
+                parent, child = ctx.Pipe()
+                p = ctx.Process(target=_process_worker, args=(child, w), daemon=True,
+                                name=f"femxdem-worker-{w}")
+                p.start()
+                child.close()
+                self.conns.append(parent)
+                self.procs.append(p)
+        finally:
+            if env_before is None:
+                os.environ.pop("OMP_NUM_THREADS", None)
+            else:
+                os.environ["OMP_NUM_THREADS"] = env_before
+
+    @property
+    def n_workers(self):
+        return len(self.conns)
+
+    def call(self, messages):
+        for w, (conn, msg) in enumerate(zip(self.conns, messages)):
+            try:
+                conn.send(msg)
+            except (BrokenPipeError, OSError) as exc:
+                raise WorkerDied(w, str(exc)) from None
+        replies = []
+        for w, conn in enumerate(self.conns):
+            try:
+                replies.append(conn.recv())
+            except (EOFError, ConnectionResetError, OSError) as exc:
+                raise WorkerDied(w, f"exit code {self.procs[w].exitcode}") from exc
+        return [_unwrap(w, r) for w, r in enumerate(replies)]
+
+    def close(self):
+        for conn in self.conns:
+            try:
+                conn.send(("close", None))
+                conn.recv()
+            except (OSError, EOFError):
+                pass
+        for p in self.procs:
+            p.join(timeout=10)
+            if p.is_alive():
+                p.kill()
+
+
+class MPIBackend:
+    """MPI ranks 1..size-1 hold the RVEs; rank 0 is the master (``mpirun -n K femxdem run``)."""
+
+    name = "mpi"
+
+    def __init__(self):
+        from mpi4py import MPI
+        self.comm = MPI.COMM_WORLD
+        if self.comm.Get_size() < 2:
+            raise RuntimeError("parallel.backend = 'mpi' needs at least 2 ranks "
+                               "(mpirun -n K femxdem run SCENE.toml, K >= 2)")
+
+    @property
+    def n_workers(self):
+        return self.comm.Get_size() - 1
+
+    def call(self, messages):
+        for w, msg in enumerate(messages):
+            self.comm.send(msg, dest=w + 1, tag=1)
+        return [_unwrap(w, self.comm.recv(source=w + 1, tag=2)) for w in range(len(messages))]
+
+    def close(self):
+        for w in range(self.n_workers):
+            self.comm.send(("close", None), dest=w + 1, tag=1)
+            self.comm.recv(source=w + 1, tag=2)
+
+
+def mpi_worker_loop() -> None:
+    """What ranks > 0 run: answer the master until it says close."""
+    from mpi4py import MPI
+    comm = MPI.COMM_WORLD
+    host = RVEHost(comm.Get_rank() - 1)
+    while True:
+        cmd, payload = comm.recv(source=0, tag=1)
+        comm.send(_guarded(host, cmd, payload), dest=0, tag=2)
+        if cmd == "close":
+            return
+
+
+def make_backend(kind: str, workers: int = 0):
+    if kind == "serial":
+        return SerialBackend()
+    if kind == "local":
+        return ProcessBackend(workers or os.cpu_count() or 1)
+    if kind == "mpi":
+        return MPIBackend()
+    raise ValueError(f"parallel.backend must be one of ['local', 'mpi', 'serial'], got {kind!r}")
+
+
+# ============================================================================ master side
+
+
+@dataclass
+class Timing:
+    """Wall seconds of the pool's rounds, split as the run summary reports them."""
+
+    rounds: int = 0
+    wall: float = 0.0          # master-side wall time of all rounds
+    dem_wall: float = 0.0      # Σ rounds max over workers of their DEM stepping time
+    solve_wall: float = 0.0    # Σ rounds max over workers of their whole solve time
+    solves: int = 0
+    dem_steps: int = 0
+
+    @property
+    def transport(self) -> float:
+        """Round time not spent solving: messages, (de)serialization, waiting."""
+        return max(0.0, self.wall - self.solve_wall)
+
+
+class RVEPool:
+    """The DEM constitutive response of all Gauss points (implements ``Constitutive``)."""
+
+    def __init__(self, assignments: list[Assignment], options: RVEOptions, backend,
+                 transport: str = "resident", on_round=None):
+        if transport not in ("resident", "serialized"):
+            raise ValueError(f"parallel.transport must be 'resident' or 'serialized', got {transport!r}")
+        self.assignments = sorted(assignments, key=lambda a: a.gauss_point)
+        gps = [a.gauss_point for a in self.assignments]
+        if gps != list(range(len(gps))):
+            raise ValueError("assignments must cover Gauss points 0..n-1 once each")
+        self.options, self.backend, self.transport = options, backend, transport
+        self.on_round = on_round   # callback(kind, increments, results) for the log hook
+        self.timing = Timing()
+        n, w = len(gps), backend.n_workers
+        bounds = np.linspace(0, n, w + 1).round().astype(int)
+        self.shards = [np.arange(bounds[i], bounds[i + 1]) for i in range(w)]
+        self._last_trial = None
+        if transport == "resident":
+            init = self._round("load", [(options, [self.assignments[g] for g in s])
+                                        for s in self.shards])
+            self._stress = np.array([init[g][0] for g in range(n)])
+            self._tangent = np.array([init[g][1] for g in range(n)])
+            self.diagnostics = _stack_diagnostics([init[g][2] for g in range(n)])
+        else:
+            first = self._round_serialized({g: None for g in range(n)},
+                                           {g: None for g in range(n)}, diagnostics=True)
+            self._blobs = {g: first[g][0] for g in range(n)}
+            self._stress = np.array([first[g][1] for g in range(n)])
+            self._tangent = np.array([first[g][2] for g in range(n)])
+            self.diagnostics = _stack_diagnostics([first[g][7] for g in range(n)])
+
+    # -- constitutive interface
+    @property
+    def n_points(self) -> int:
+        return len(self.assignments)
+
+    @property
+    def stress(self) -> np.ndarray:
+        return self._stress
+
+    @property
+    def tangent(self) -> np.ndarray:
+        return self._tangent
+
+    def trial(self, grad_du: np.ndarray) -> Response:
+        grad_du = np.asarray(grad_du, float)
+        n = self.n_points
+        if grad_du.shape != (n, 3, 3):
+            raise ValueError(f"grad_du must have shape ({n}, 3, 3), got {grad_du.shape}")
+        if self.transport == "resident":
+            res = self._round("trial", [{int(g): grad_du[g] for g in s} for s in self.shards])
+        else:
+            res = self._round_serialized({g: grad_du[g] for g in range(n)}, self._blobs)
+            self._pending_blobs = {g: res[g][0] for g in range(n)}
+            res = {g: r[1:7] for g, r in res.items()}
+        stress = np.array([res[g][0] for g in range(n)])
+        tangent = np.array([res[g][1] for g in range(n)])
+        self._last_trial = (grad_du, stress, tangent)
+        if self.on_round is not None:
+            self.on_round("trial", grad_du, res)
+        return Response(stress, tangent)
+
+    def commit(self) -> None:
+        if self._last_trial is None:
+            raise RuntimeError("commit() without a trial")
+        _, self._stress, self._tangent = self._last_trial
+        if self.transport == "resident":
+            diags = self._round("commit", [None] * len(self.shards))
+            self.diagnostics = _stack_diagnostics([diags[g] for g in range(self.n_points)])
+        else:
+            self._blobs = self._pending_blobs
+            if self.options.diagnostics:
+                d = self._round_serialized({g: None for g in range(self.n_points)}, self._blobs,
+                                           diagnostics=True)
+                self._blobs = {g: d[g][0] for g in range(self.n_points)}
+                self.diagnostics = _stack_diagnostics([d[g][7] for g in range(self.n_points)])
+        self._last_trial = None
+        if self.on_round is not None:
+            self.on_round("commit", None, self.diagnostics)
+
+    def revert(self) -> None:
+        if self.transport == "resident":
+            self._round("revert", [None] * len(self.shards))
+        self._last_trial = None
+
+    def save_states(self, folder: Path) -> None:
+        """Committed RVE states to files (restart checkpoints)."""
+        folder.mkdir(parents=True, exist_ok=True)
+        if self.transport == "resident":
+            self._round("save", [str(folder)] * len(self.shards))
+        else:
+            for g, blob in self._blobs.items():
+                (folder / f"gp{g:06d}.scene").write_bytes(blob)
+
+    def stats(self) -> dict:
+        if self.transport != "resident":
+            return {"restores": 0}
+        s = self.backend.call([("stats", None)] * len(self.shards))
+        return {"restores": sum(x["restores"] for x in s)}
+
+    def close(self) -> None:
+        self.backend.close()
+
+    # -- rounds
+    def _round(self, cmd, payloads) -> dict:
+        t0 = time.perf_counter()
+        replies = self.backend.call([(cmd, p) for p in payloads])
+        self.timing.wall += time.perf_counter() - t0
+        merged = {}
+        for r in replies:
+            merged.update(r)
+        if cmd == "trial":
+            self._account(replies, lambda v: (v[3], v[4], v[2]))
+        return merged
+
+    def _round_serialized(self, increments: dict, blobs: dict, diagnostics=False) -> dict:
+        t0 = time.perf_counter()
+        payloads = [(self.options, [(int(g), blobs[g], self.assignments[g].packing,
+                                     increments[g], diagnostics) for g in s])
+                    for s in self.shards]
+        replies = self.backend.call([("solve_serialized", p) for p in payloads])
+        self.timing.wall += time.perf_counter() - t0
+        merged = {}
+        for r in replies:
+            merged.update(r)
+        if any(v is not None for v in increments.values()):
+            self._account(replies, lambda v: (v[4], v[5], v[3]))
+        return merged
+
+    def _account(self, replies, pick):
+        t = self.timing
+        t.rounds += 1
+        solve = [sum(pick(v)[0] for v in r.values()) for r in replies]
+        step = [sum(pick(v)[1] for v in r.values()) for r in replies]
+        t.solve_wall += max(solve) if solve else 0.0
+        t.dem_wall += max(step) if step else 0.0
+        t.solves += sum(len(r) for r in replies)
+        t.dem_steps += sum(int(pick(v)[2]) for r in replies for v in r.values())
+
+
+def _stack_diagnostics(per_point: list[dict]) -> dict:
+    if not per_point or not per_point[0]:
+        return {}
+    return {k: np.array([d[k] for d in per_point]) for k in per_point[0] if k != "contacts"}
