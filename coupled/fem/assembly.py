@@ -48,13 +48,15 @@ class Assembler:
         cols = np.broadcast_to(fe[:, None, :], (E, 60, 60)).ravel()
         valid = (rows >= 0) & (cols >= 0)
         self._valid = np.flatnonzero(valid)
-        keys = rows[self._valid] * self.n_free + cols[self._valid]
-        ukeys, inv = np.unique(keys, return_inverse=True)
-        self._slot = inv.astype(np.int32)
-        self.nnz = ukeys.size
-        urow = ukeys // self.n_free
-        self._indices = (ukeys % self.n_free).astype(np.int32)
-        self._indptr = np.r_[0, np.cumsum(np.bincount(urow, minlength=self.n_free))].astype(np.int32)
+        r, c = rows[self._valid], cols[self._valid]
+        # pattern by a counting-sort CSR build, then each entry's slot by binary search
+        pat = sp.csr_matrix((np.ones(r.size, np.int8), (r, c)), shape=(self.n_free, self.n_free))
+        pat.sum_duplicates()
+        self._indptr, self._indices = pat.indptr.astype(np.int32), pat.indices.astype(np.int32)
+        self.nnz = pat.nnz
+        ukeys = np.repeat(np.arange(self.n_free, dtype=np.int64), np.diff(pat.indptr)) * self.n_free
+        ukeys += pat.indices
+        self._slot = np.searchsorted(ukeys, r * self.n_free + c).astype(np.int32)
         # pressure facets: DOFs and CSR slots of their (24 x 24) load-stiffness entries
         self.pfacets = np.asarray(pressure_facets, np.int64).reshape(-1, 8)
         F = self.pfacets.shape[0]

@@ -119,14 +119,15 @@ class SolverOptions:
     pressure_stiffness: bool = True   # follower-load stiffness in the Newton matrix
     min_jacobian_ratio: float = 0.02  # per element min/max det J at Gauss points
     divergence: float = 1e6       # stop an attempt when the relative residual exceeds this
-    linear_solver: str = "splu"   # splu (direct) | bicgstab (Jacobi-preconditioned)
+    linear_solver: str = "auto"   # auto | splu (direct) | bicgstab | cg (Jacobi-preconditioned)
+    direct_max_dofs: int = 20000  # auto: splu up to this many free DOFs, bicgstab above
     iterative_rtol: float = 1e-10
 
     def __post_init__(self):
         if self.criterion not in ("force", "disp", "both", "either"):
             raise ValueError("criterion must be force|disp|both|either")
-        if self.linear_solver not in ("splu", "bicgstab"):
-            raise ValueError("linear_solver must be splu|bicgstab")
+        if self.linear_solver not in ("auto", "splu", "bicgstab", "cg"):
+            raise ValueError("linear_solver must be auto|splu|bicgstab|cg")
 
 
 @dataclass
@@ -247,16 +248,20 @@ class Solver:
 
     # ---- pieces --------------------------------------------------------------------------
     def _solve(self, K, rhs) -> np.ndarray:
+        o = self.opt
+        kind = o.linear_solver
+        if kind == "auto":
+            kind = "splu" if K.shape[0] <= o.direct_max_dofs else "bicgstab"
         try:
-            if self.opt.linear_solver == "splu":
+            if kind == "splu":
                 sol = sla.splu(K.tocsc(), permc_spec="COLAMD").solve(rhs)
             else:
                 d = K.diagonal()
                 M = sla.LinearOperator(K.shape, matvec=lambda v: v / d)
-                sol, info = sla.bicgstab(K, rhs, rtol=self.opt.iterative_rtol, atol=0.0,
-                                         M=M, maxiter=20 * K.shape[0])
+                sol, info = getattr(sla, kind)(K, rhs, rtol=o.iterative_rtol, atol=0.0, M=M,
+                                               maxiter=20 * K.shape[0])
                 if info != 0:
-                    raise LinearSolverError(f"bicgstab did not converge (info={info})")
+                    raise LinearSolverError(f"{kind} did not converge (info={info})")
         except RuntimeError as err:
             if isinstance(err, FEMError):
                 raise
