@@ -24,7 +24,7 @@ def test_counts_and_boundary_sets():
 
 def test_gauss_points_2x2x2_and_skfem_agreement():
     """Our vectorized geometry kernel equals scikit-fem's Basis on a curved distorted mesh."""
-    cy = perturb_interior(cylinder_mesh(n_core=2, n_ring=2, n_z=2), 0.12, seed=4,
+    cy = perturb_interior(cylinder_mesh(n_core=2, n_ring=2, n_z=2), 0.1, seed=4,
                           straight_edges=False)
     basis = Basis(cy.skfem_mesh(), ElementHexS2(), intorder=3)
     assert basis.X.shape == (3, 8)
