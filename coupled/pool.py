@@ -92,6 +92,27 @@ class RVEHost:
             rve.save(Path(folder) / f"gp{gp:06d}.yade.gz")
         return len(self.rves)
 
+    def cmd_reload(self, folder):
+        """Continue every RVE from its state file in ``folder`` (written by save)."""
+        out = {}
+        for gp, rve in self.rves.items():
+            rve.load_file(Path(folder) / f"gp{gp:06d}.yade.gz")
+            rve.checkpoint()
+            self.applied[gp] = None
+            out[gp] = rve.stress_and_tangent()
+        return out
+
+    def cmd_save_serialized(self, payload):
+        options, items = payload
+        from .dem.engine import RVE
+        for gp, blob, packing, path in items:
+            if self.scratch is None:
+                self.scratch = RVE(packing, steps_per_strain=options.steps_per_strain,
+                                   min_steps=options.min_steps, label="scratch")
+            self.scratch.from_bytes(blob)
+            self.scratch.save(path)
+        return {}
+
     def cmd_close(self, _):
         for rve in self.rves.values():
             rve.close()
@@ -450,8 +471,24 @@ class RVEPool:
         if self.transport == "resident":
             self._round("save", [str(folder)] * len(self.shards))
         else:
-            for g, blob in self._blobs.items():
-                (folder / f"gp{g:06d}.scene").write_bytes(blob)
+            self._round("save_serialized", [
+                (self.options, [(int(g), self._blobs[g], self.assignments[g].packing,
+                                 str(folder / f"gp{g:06d}.yade.gz")) for g in s])
+                for s in self.shards])
+
+    def reload_states(self, folder: Path) -> None:
+        """Continue from the state files in ``folder``: the same evolution as a resumed run."""
+        n = self.n_points
+        self.assignments = [Assignment(a.gauss_point, str(folder / f"gp{a.gauss_point:06d}.yade.gz"),
+                                       a.rve_id) for a in self.assignments]
+        if self.transport == "resident":
+            res = self._round("reload", [str(folder)] * len(self.shards))
+        else:
+            res = self._round_serialized({g: None for g in range(n)}, {g: None for g in range(n)})
+            self._blobs = {g: res[g][0] for g in range(n)}
+            res = {g: r[1:3] for g, r in res.items()}
+        self._stress = np.array([res[g][0] for g in range(n)])
+        self._tangent = np.array([res[g][1] for g in range(n)])
 
     def stats(self) -> dict:
         if self.transport != "resident":

@@ -418,6 +418,21 @@ class RecordWriter:
         self._n_committed = n1
         return n1
 
+    def truncate(self, n_rows: int) -> None:
+        """Drop the committed rows from ``n_rows`` on (a run resumed from an earlier
+        checkpoint forgets what it will compute again); crash-safe like a commit."""
+        self._check_open()
+        if not 0 <= int(n_rows) <= self._n_committed:
+            raise ValueError(f"truncate: n_rows must be in [0, {self._n_committed}], got {n_rows}")
+        if self._buffer:
+            raise RuntimeError("truncate() with rows buffered; commit or close first")
+        n = int(n_rows)
+        with self._session() as f:
+            for name in self.names:
+                f[name].resize(n, axis=0)
+            f.attrs[N_ROWS_ATTR] = np.int64(n)
+        self._n_committed = n
+
     def close(self, commit: bool = True) -> None:
         """Commit what is buffered (unless ``commit=False``, which drops it) and close."""
         if self._closed:

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -44,6 +45,64 @@ def _cmd_packing(args) -> int:
     return 0
 
 
+def packing_provider(log=print):
+    """The run loop's packing provider: scene [rve] + request -> a prepared, cached packing."""
+    from coupled.dem.engine import ContactModel
+    from rve_sampling.packing import PackingSpec, prepare_packing
+
+    def provide(scene, request):
+        r = scene.rve
+        psd = tuple(zip(r.psd[0::2], r.psd[1::2]))
+        spec = PackingSpec(
+            n_particles=r.particles, void_ratio=request.void_ratio, pressure=r.pressure,
+            seed=request.seed, distribution=r.distribution, radius_min=r.radius_min,
+            radius_max=r.radius_max, psd=psd,
+            contact=ContactModel(young=r.young, poisson=r.poisson, friction=r.friction,
+                                 density=r.density, damping=r.damping))
+        p = prepare_packing(spec, log=log)
+        log(f"packing {p.id}: e0={p.void_ratio:.4f} p0={p.pressure:.0f} Pa "
+            f"({'cache' if p.from_cache else f'prepared in {p.seconds:.0f} s'})")
+        return str(p.path), p.id
+    return provide
+
+
+def _parse_overrides(items):
+    import tomllib
+    out = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep or "." not in key:
+            raise ValueError(f"--set expects section.key=value, got {item!r}")
+        try:
+            out[key] = tomllib.loads(f"v = {value}")["v"]
+        except tomllib.TOMLDecodeError:
+            out[key] = value
+    return out
+
+
+def _cmd_run(args) -> int:
+    from coupled.scene import load_scene
+    scene = load_scene(args.scene, _parse_overrides(args.set))
+    if scene.parallel.backend == "mpi":
+        from mpi4py import MPI
+        if MPI.COMM_WORLD.Get_rank() > 0:
+            from coupled.pool import mpi_worker_loop
+            mpi_worker_loop()
+            return 0
+    from coupled.run import run_scene
+    out = Path(args.out) if args.out else Path("runs") / scene.scene.name
+    summary = run_scene(scene, out, packing_provider(), resume=args.resume)
+    tb = summary["time_breakdown"]
+    print(f"\n{out}: {summary['committed_substeps']} committed steps, peak sigma_a = "
+          f"{summary['peak_axial_stress'] / 1e3:.1f} kPa, {summary['wall_seconds']:.1f} s "
+          f"(dem {tb['dem']:.1f}, fem {tb['fem']:.1f}, transport {tb['transport']:.1f}, "
+          f"logging {tb['logging']:.1f}, other {tb['other']:.1f})")
+    figs = sorted((out / "figures").glob("*.png")) if (out / "figures").exists() else []
+    if figs:
+        print("figures:\n  " + "\n  ".join(str(f) for f in figs))
+    return 0 if summary["completed"] else 1
+
+
 def _add_packing_args(p):
     g = p.add_argument_group("packing")
     g.add_argument("--particles", type=int, default=300, help="particles in the RVE (>= 10)")
@@ -66,6 +125,14 @@ def build_parser() -> argparse.ArgumentParser:
     _add_packing_args(p)
     p.set_defaults(func=_cmd_packing)
 
+    p = sub.add_parser("run", help="a coupled FEM×DEM run of a scene (TOML)")
+    p.add_argument("scene")
+    p.add_argument("--out", help="run folder (default runs/<scene name>)")
+    p.add_argument("--resume", action="store_true", help="continue from the last checkpoint")
+    p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
+                   help="override a scene value (repeatable), e.g. --set loading.steps=10")
+    p.set_defaults(func=_cmd_run)
+
     p = sub.add_parser("rve-test", help="pure-DEM element test (CTC, CTE, PBC) on one RVE")
     p.add_argument("--path", choices=["ctc", "cte", "pbc"], default="ctc")
     p.add_argument("--strain", type=float, default=0.05, help="final |axial strain|")
@@ -84,7 +151,9 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (ValueError, FileNotFoundError) as exc:
+    except (ValueError, FileNotFoundError) as exc:  # bad input: SceneError is a ValueError
+        if os.environ.get("FEMXDEM_DEBUG"):
+            raise
         print(f"femxdem {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

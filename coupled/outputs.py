@@ -1,0 +1,180 @@
+"""What a coupled run leaves in its folder: results.nc, vtk/step_*.vtu, figures/*.png.
+
+``results.nc`` (xarray, netCDF via h5netcdf), compression positive like the paper:
+
+* per committed (sub)step ``step``: ``axial_strain``, ``axial_stress`` (nominal: top force /
+  initial top area, Pa), ``axial_stress_current`` (top force / current area),
+  ``volumetric_strain`` (−ΔV/V₀ of the specimen), ``confining``, ``newton_iterations``,
+  ``top_force`` (N);
+* tracked Gauss points (dim ``tracked``): ``tracked_gauss_point``, ``tracked_xyz``,
+  histories ``gp_stress`` (tension positive, as stored everywhere), ``gp_p``, ``gp_q``,
+  ``gp_eps_v``, ``gp_eps_q`` and the requested diagnostics ``gp_<name>``;
+* Gauss-point fields at output steps (dim ``output_step``, ``gauss_point``):
+  ``field_<name>`` for the scene's ``outputs.fields``.
+"""
+from __future__ import annotations
+
+import pickle
+from pathlib import Path
+
+import numpy as np
+
+from .dem.homogenization import (deviatoric_strain, deviatoric_stress, mean_stress,
+                                 volumetric_strain)
+from .fem import project_to_nodes
+from .fem.output import write_vtk
+from .scene import DIAGNOSTIC_FIELDS
+
+
+def gauss_fields(solver, model, names) -> dict:
+    """The Gauss-point fields asked for, from the committed state."""
+    eps = solver.strain
+    sig = model.stress
+    diag = getattr(model, "diagnostics", {}) or {}
+    make = {
+        "eps_q": lambda: deviatoric_strain(eps),
+        "eps_v": lambda: volumetric_strain(eps),
+        "stress": lambda: sig,
+        "p": lambda: mean_stress(sig),
+        "q": lambda: deviatoric_stress(sig),
+    }
+    out = {}
+    for n in names:
+        if n in make:
+            out[n] = np.asarray(make[n]())
+        elif n in DIAGNOSTIC_FIELDS and n in diag:
+            out[n] = np.asarray(diag[n])
+    return out
+
+
+def auto_tracked(solver) -> list[int]:
+    """The Gauss point nearest the specimen centre and the one nearest a bottom corner."""
+    xyz = solver.gauss_points(solver.x0)
+    lo, hi = xyz.min(axis=0), xyz.max(axis=0)
+    centre = 0.5 * (lo + hi)
+    a = int(np.argmin(np.linalg.norm(xyz - centre, axis=1)))
+    b = int(np.argmin(np.linalg.norm(xyz - lo, axis=1)))
+    return [a, b] if a != b else [a]
+
+
+class RunOutputs:
+    def __init__(self, scene, spec, out: Path):
+        self.scene, self.spec, self.out = scene, spec, Path(out)
+        self.fields = [f for f in scene.outputs.fields if f != "displacement"]
+        self.every = scene.outputs.every
+        self.steps: dict[str, list] = {k: [] for k in (
+            "step", "substep", "axial_strain", "axial_stress", "axial_stress_current",
+            "volumetric_strain", "confining", "newton_iterations", "top_force")}
+        self.tracked_hist: dict[str, list] = {}
+        self.snapshots: list[tuple[int, dict, np.ndarray, np.ndarray]] = []
+        self.tracked = None
+        self.volume0 = None
+
+    # -- state for restarts
+    def save_state(self, folder: Path):
+        with open(folder / "outputs.pkl", "wb") as f:
+            pickle.dump((self.steps, self.tracked_hist, self.snapshots, self.tracked,
+                         self.volume0), f)
+
+    def load_state(self, folder: Path):
+        with open(folder / "outputs.pkl", "rb") as f:
+            self.steps, self.tracked_hist, self.snapshots, self.tracked, self.volume0 = pickle.load(f)
+
+    # -- per step
+    def initial(self, solver, model):
+        t = self.scene.outputs.track
+        self.tracked = auto_tracked(solver) if t == "auto" else [g for g in t]
+        bad = [g for g in self.tracked if g >= solver.n_gauss]
+        if bad:
+            raise ValueError(f"scene: [outputs].track ids {bad} exceed the {solver.n_gauss} "
+                             f"Gauss points of this mesh")
+        self.volume0 = self.spec.volume(solver.x0)
+        self._append(None, solver, model)
+        self._snapshot(0, solver, model)
+
+    def step(self, rec, solver, model, final=False):
+        self._append(rec, solver, model)
+        whole = rec.fraction >= 1 - 1e-12 or abs(
+            sum(r.fraction for r in solver.records if r.step == rec.step) - 1) < 1e-9
+        if whole and (rec.step % self.every == 0 or final):
+            self._snapshot(rec.step, solver, model)
+            self.write_results()
+
+    def _append(self, rec, solver, model):
+        s = self.steps
+        vol = self.spec.volume(solver.x)
+        s["step"].append(0 if rec is None else rec.step)
+        s["substep"].append(0 if rec is None else rec.substep)
+        s["axial_strain"].append(0.0 if rec is None else rec.axial_strain)
+        s["axial_stress"].append(self.scene.loading.confining if rec is None else rec.nominal_axial_stress)
+        s["axial_stress_current"].append(s["axial_stress"][-1] if rec is None else rec.axial_stress)
+        s["volumetric_strain"].append(-(vol - self.volume0) / self.volume0)
+        s["confining"].append(self.scene.loading.confining if rec is None else rec.pressure)
+        s["newton_iterations"].append(0 if rec is None else rec.iterations)
+        s["top_force"].append(0.0 if rec is None else rec.axial_force)
+        f = gauss_fields(solver, model, ["stress", "p", "q", "eps_v", "eps_q",
+                                         *[d for d in DIAGNOSTIC_FIELDS]])
+        for name, v in f.items():
+            self.tracked_hist.setdefault(name, []).append(v[self.tracked])
+
+    def _snapshot(self, step, solver, model):
+        f = gauss_fields(solver, model, self.fields)
+        self.snapshots.append((step, f, solver.x.copy(), solver.u.copy()))
+        if self.scene.outputs.vtk:
+            self._write_vtk(step, f, solver)
+
+    def _write_vtk(self, step, fields, solver):
+        folder = self.out / "vtk"
+        folder.mkdir(exist_ok=True)
+        pd, cd = {}, {}
+        if "displacement" in self.scene.outputs.fields:
+            pd["displacement"] = solver.u
+        for name, v in fields.items():
+            flat = v.reshape(v.shape[0], -1)
+            nodal = project_to_nodes(self.spec, flat, solver.x)
+            pd[name] = nodal[:, 0] if flat.shape[1] == 1 else nodal
+            mean = flat.reshape(self.spec.n_elements, 8, -1).mean(axis=1)
+            cd[name] = mean[:, 0] if flat.shape[1] == 1 else mean
+        write_vtk(folder / f"step_{step:05d}.vtu", self.spec, solver.x, pd, cd)
+
+    # -- files
+    def dataset(self):
+        import xarray as xr
+        s = {k: np.asarray(v) for k, v in self.steps.items()}
+        units = {"axial_strain": "1", "axial_stress": "Pa", "axial_stress_current": "Pa",
+                 "volumetric_strain": "1", "confining": "Pa", "newton_iterations": "1",
+                 "top_force": "N", "step": "1", "substep": "1"}
+        data = {k: ("step_index", v, {"units": units[k]}) for k, v in s.items()}
+        tens = ("i", "j")
+        for name, hist in self.tracked_hist.items():
+            a = np.asarray(hist)
+            dims = ("step_index", "tracked") + tens[: a.ndim - 2] if a.ndim <= 4 else None
+            if name == "mean_rotation":
+                dims = ("step_index", "tracked", "i")
+            data[f"gp_{name}"] = (dims, a)
+        if self.snapshots:
+            out_steps = [sn[0] for sn in self.snapshots]
+            for name in self.snapshots[0][1]:
+                a = np.asarray([sn[1][name] for sn in self.snapshots])
+                dims = ("output_step", "gauss_point") + (("i", "j") if a.ndim == 4 else
+                                                         ("i",) if a.ndim == 3 else ())
+                data[f"field_{name}"] = (dims, a)
+            data["output_step_number"] = ("output_step", np.asarray(out_steps))
+        data["tracked_gauss_point"] = ("tracked", np.asarray(self.tracked))
+        ds = xr.Dataset(data, attrs={"scene": self.scene.to_toml(), "convention":
+                                     "axial/volumetric quantities compression positive; "
+                                     "stress tensors tension positive"})
+        return ds
+
+    def write_results(self):
+        tmp = self.out / "results.nc.tmp"
+        self.dataset().to_netcdf(tmp, engine="h5netcdf")
+        tmp.replace(self.out / "results.nc")
+
+    def finish(self, solver, model):
+        if not self.snapshots or self.snapshots[-1][0] != solver.step_count:
+            self._snapshot(solver.step_count, solver, model)
+        self.write_results()
+        if self.scene.outputs.figures:
+            from .figures import run_figures
+            run_figures(self.out, self.dataset(), self.spec, self.snapshots)

@@ -1,0 +1,318 @@
+"""The run loop of ``femxdem run SCENE.toml``: FEM × DEM load steps, outputs, checkpoints.
+
+One load step (DESIGN.md "One load step"): the top platen moves by its increment, the
+confining pressure acts on the current lateral faces, Newton iterates on the RVE pool's
+stress and tangent (``coupled.fem.Solver``), and the converged state is committed: geometry,
+RVE states, the solve log, the step's outputs. Every ``checkpoint_every`` steps the whole
+state (RVE states included) goes to ``checkpoint/``; ``resume=True`` continues from there and
+ends with the numbers an uninterrupted run gives.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import socket
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from .fem import (FEMError, LinearElastic, Solver, SolverOptions, axial_loading, cube_mesh,
+                  cylinder_mesh, platen_bc)
+from .outputs import RunOutputs
+from .pool import Assignment, RVEOptions, RVEPool, make_backend
+from .scene import Scene
+
+
+@dataclass(frozen=True)
+class PackingRequest:
+    """Which prepared packing a group of Gauss points starts from (the rest is [rve])."""
+
+    void_ratio: float
+    seed: int
+
+
+PackingProvider = Callable[[Scene, PackingRequest], tuple[str, str]]  # -> (path, packing id)
+
+
+def build_specimen(scene: Scene):
+    sp = scene.specimen
+    if sp.shape == "cube":
+        return cube_mesh(size=tuple(sp.size), elements=tuple(sp.elements))
+    n_core, n_ring, n_z = sp.elements
+    return cylinder_mesh(diameter=sp.size[0], height=sp.size[1], n_core=n_core,
+                         n_ring=n_ring, n_z=n_z)
+
+
+def build_bc(scene: Scene, spec):
+    ld, fx = scene.loading, scene.effects
+    return platen_bc(spec, top=ld.platens, bottom="fixed" if ld.platens == "rough" else "smooth",
+                     plane_strain=ld.test == "pbc",
+                     density=fx.gravity_density if fx.gravity else None)
+
+
+def element_layers(spec, n_layers: int) -> np.ndarray:
+    """z layer index (0 = bottom) of every element, from its centroid."""
+    zc = spec.nodes[spec.conn[:, :8], 2].mean(axis=1)
+    z0, h = spec.nodes[:, 2].min(), spec.height
+    return np.clip(((zc - z0) / h * n_layers).astype(int), 0, n_layers - 1)
+
+
+def plan_packings(scene: Scene, spec, n_qp: int = 8) -> tuple[list[PackingRequest], np.ndarray]:
+    """The packings of the run and which one each Gauss point starts from.
+
+    All points share the [rve] packing; points of the weak rows take the weak packing
+    (e₀ = weak_zone.void_ratio); with effects.random_field the points draw one of
+    rve.realizations packings (seeds rve.seed + k) with a seeded permutation.
+    """
+    r, n = scene.rve, spec.n_elements * n_qp
+    layers = np.repeat(element_layers(spec, scene.specimen.elements[2]), n_qp)
+    weak = np.isin(layers, scene.weak_zone.rows)
+    requests, index = [], np.zeros(n, int)
+    if scene.effects.random_field:
+        rng = np.random.default_rng([scene.scene.seed, 17])
+        draw = rng.integers(0, r.realizations, size=n)
+        requests = [PackingRequest(r.void_ratio, r.seed + k) for k in range(r.realizations)]
+        index = draw
+    else:
+        requests = [PackingRequest(r.void_ratio, r.seed)]
+    if weak.any():
+        requests.append(PackingRequest(scene.weak_zone.void_ratio, r.seed))
+        index[weak] = len(requests) - 1
+    return requests, index
+
+
+class Run:
+    """One coupled run in its folder; :meth:`execute` does the load steps."""
+
+    def __init__(self, scene: Scene, out: Path, provide_packing: PackingProvider | None = None,
+                 resume: bool = False, log=print):
+        self.scene, self.out, self.log = scene, Path(out), log
+        self.resume = resume
+        self.t_start = time.perf_counter()
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.ckpt = self.out / "checkpoint"
+        if resume and not (self.ckpt / "state.npz").exists():
+            raise FileNotFoundError(f"--resume: no checkpoint in {self.ckpt}")
+        if not resume:
+            for stale in ("checkpoint", "vtk", "figures"):
+                shutil.rmtree(self.out / stale, ignore_errors=True)
+            for f in ("rve_log.h5", "rve_log.h5.journal", "results.nc", "summary.json"):
+                (self.out / f).unlink(missing_ok=True)
+        (self.out / "scene.toml").write_text(scene.to_toml())
+        self.spec = build_specimen(scene)
+        self.bc = build_bc(scene, self.spec)
+        self.n_gauss = self.spec.n_elements * 8
+        self.state0 = self._load_checkpoint() if resume else None
+        self.model, self.rve_ids = self._build_material(provide_packing)
+        sv = scene.solver
+        self.options = SolverOptions(rtol_force=sv.rtol_force, rtol_disp=sv.rtol_disp,
+                                     criterion=sv.criterion, max_iter=sv.max_iterations,
+                                     max_cuts=sv.max_cuts,
+                                     min_jacobian_ratio=sv.min_jacobian_ratio)
+        self.progress_state = {"iter": 0}
+        self.solver = Solver(self.spec, self.model, self.bc, self.options,
+                             pressure=scene.loading.confining, progress=self._on_iteration)
+        self.solve_log = None
+        if scene.outputs.log and scene.material.kind == "dem":
+            from .log_hook import SolveLog
+            self.solve_log = SolveLog(
+                self.out / "rve_log.h5", run_id=scene.scene.name, rve_ids=self.rve_ids,
+                diagnostics=scene.diagnostics, attrs={"scene": scene.to_toml()},
+                truncate_to=int(self.state0["log_rows"]) if resume else None)
+            self.model.on_round = self.solve_log
+        self.outputs = RunOutputs(scene, self.spec, self.out)
+        if resume:
+            self._restore_solver(self.state0)
+
+    # -- material
+    def _build_material(self, provide_packing):
+        sc, n = self.scene, self.n_gauss
+        p0 = sc.loading.confining
+        if sc.material.kind == "linear_elastic":
+            init = np.broadcast_to(-p0 * np.eye(3), (n, 3, 3)).copy()
+            if self.state0 is not None:
+                init = self.state0["stress"]
+            return LinearElastic(sc.material.E, sc.material.nu, n, initial_stress=init), \
+                ["linear_elastic"] * n
+        if provide_packing is None:
+            raise ValueError("material.kind = 'dem' needs a packing provider")
+        requests, index = plan_packings(sc, self.spec)
+        files = [provide_packing(sc, req) for req in requests]
+        rve_ids = [files[i][1] for i in index]
+        if self.state0 is not None:  # resume: every RVE from its checkpointed state
+            paths = [str(self.ckpt / "rves" / f"gp{g:06d}.yade.gz") for g in range(n)]
+        else:
+            paths = [files[i][0] for i in index]
+        assignments = [Assignment(g, paths[g], rve_ids[g]) for g in range(n)]
+        r = sc.rve
+        options = RVEOptions(steps_per_strain=r.steps_per_strain, min_steps=r.min_steps,
+                             update=r.update, diagnostics=sc.diagnostics)
+        par = sc.parallel
+        backend = make_backend(par.backend, par.workers)
+        self.log(f"RVE pool: {n} RVEs of {r.particles} particles on {backend.n_workers} "
+                 f"{backend.name} worker(s), {par.transport} transport, update={r.update}")
+        pool = RVEPool(assignments, options, backend, transport=par.transport)
+        return pool, rve_ids
+
+    # -- progress
+    def _on_iteration(self, info):
+        self.progress_state.update(iter=info.iteration, res=info.force_residual)
+
+    def _progress(self, rec, n_steps, t_loop):
+        el = time.perf_counter() - t_loop
+        done = rec.step - self.first_step + 1
+        eta = el / max(done, 1) * (n_steps - rec.step)
+        solves = getattr(self.model, "timing", None)
+        rate = f" | {solves.solves / max(el, 1e-9):.1f} RVE solves/s" if solves else ""
+        sub = f" (sub-step {rec.substep}, {rec.fraction:.3g})" if rec.fraction < 1 else ""
+        self.log(f"step {rec.step:4d}/{n_steps}{sub}: eps_a={100 * rec.axial_strain:6.3f}% "
+                 f"sigma_a={rec.nominal_axial_stress / 1e3:8.2f} kPa  newton={rec.iterations} "
+                 f"res={rec.force_residuals[-1] if rec.force_residuals else 0:.2e}{rate} "
+                 f"| ETA {_hms(eta)}")
+
+    # -- main loop
+    def execute(self) -> dict:
+        sc = self.scene
+        ld = sc.loading
+        sign = -1.0 if ld.test == "cte" else 1.0
+        increments = axial_loading(self.spec.height, sign * ld.axial_strain, ld.steps,
+                                   pressure=ld.confining)
+        self.first_step = self.solver.step_count + 1
+        if not self.resume:
+            self.outputs.initial(self.solver, self.model)
+        t_loop = time.perf_counter()
+        t_solver = 0.0
+        t_out = 0.0
+        failure = None
+        self._start_step()
+        todo = increments[self.solver.step_count:]
+        it = self.solver.run_loading(todo, on_failure="stop")
+        while True:
+            t0 = time.perf_counter()
+            try:
+                rec = next(it)
+            except StopIteration:
+                t_solver += time.perf_counter() - t0
+                break
+            t_solver += time.perf_counter() - t0
+            t1 = time.perf_counter()
+            self._progress(rec, ld.steps, t_loop)
+            self.outputs.step(rec, self.solver, self.model,
+                              final=rec.step == ld.steps and rec.fraction >= 1 - 1e-12)
+            whole = abs(sum(r.fraction for r in self.solver.records if r.step == rec.step) - 1) < 1e-9
+            k = sc.outputs.checkpoint_every
+            if whole and k and rec.step % k == 0 and rec.step < ld.steps:
+                self._checkpoint()
+            self._start_step()
+            t_out += time.perf_counter() - t1
+        if self.solver.failure is not None:
+            failure = str(self.solver.failure)
+            self.log(f"run stopped: {failure}")
+        t2 = time.perf_counter()
+        self.outputs.finish(self.solver, self.model)
+        t_out += time.perf_counter() - t2
+        summary = self._summary(t_solver, t_out, failure)
+        (self.out / "summary.json").write_text(json.dumps(summary, indent=1))
+        if self.solve_log is not None:
+            self.solve_log.close()
+        if hasattr(self.model, "close"):
+            self.model.close()
+        return summary
+
+    def _start_step(self):
+        if self.solve_log is not None:
+            self.solve_log.start_step(len(self.solver.records), self.solver.gauss_points(),
+                                      self.model.stress)
+
+    def _summary(self, t_solver, t_out, failure):
+        wall = time.perf_counter() - self.t_start
+        recs = self.solver.records
+        timing = getattr(self.model, "timing", None)
+        log_s = self.solve_log.seconds if self.solve_log else 0.0
+        dem = timing.solve_wall if timing else 0.0
+        transport = timing.transport if timing else 0.0
+        fem = max(0.0, t_solver - (timing.wall if timing else 0.0) - log_s)
+        return {
+            "scene": self.scene.scene.name,
+            "completed": failure is None and bool(recs) and recs[-1].step == self.scene.loading.steps,
+            "failure": failure,
+            "steps": self.scene.loading.steps,
+            "committed_substeps": len(recs),
+            "wall_seconds": wall,
+            "dem_solves": timing.solves if timing else 0,
+            "dem_steps": timing.dem_steps if timing else 0,
+            "newton_iterations": [r.iterations for r in recs],
+            "trials_total": self.solver.trials_total,
+            "restores": self.model.stats()["restores"] if hasattr(self.model, "stats") else 0,
+            "time_breakdown": {
+                "dem": dem, "dem_stepping": timing.dem_wall if timing else 0.0,
+                "fem": fem, "transport": transport, "logging": log_s,
+                "other": max(0.0, wall - dem - fem - transport - log_s)},
+            "outside_dem_stepping_share": (1 - (timing.dem_wall / wall)) if timing else 1.0,
+            "peak_axial_stress": max((r.nominal_axial_stress for r in recs), default=0.0),
+            "final_axial_strain": recs[-1].axial_strain if recs else 0.0,
+            "host": socket.gethostname(),
+            "workers": getattr(getattr(self.model, "backend", None), "n_workers", 0),
+        }
+
+    # -- checkpoints
+    def _checkpoint(self):
+        tmp = self.out / "checkpoint.tmp"
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir()
+        s = self.solver
+        if hasattr(self.model, "save_states"):
+            self.model.save_states(tmp / "rves")
+        np.savez(tmp / "state.npz", u=s.u, grad_acc=s.grad_acc, top_uz=s.top_uz,
+                 pressure=s.pressure, step_count=s.step_count, trials_total=s.trials_total,
+                 stress=self.model.stress, tangent=self.model.tangent,
+                 log_rows=self.solve_log.rows if self.solve_log else 0,
+                 records=json.dumps([_record_dict(r) for r in s.records]))
+        self.outputs.save_state(tmp)
+        old = self.out / "checkpoint.old"
+        shutil.rmtree(old, ignore_errors=True)
+        if self.ckpt.exists():
+            os.replace(self.ckpt, old)
+        os.replace(tmp, self.ckpt)
+        shutil.rmtree(old, ignore_errors=True)
+        if hasattr(self.model, "reload_states"):
+            # continue from the files just written, exactly as a resumed run will
+            self.model.reload_states(self.ckpt / "rves")
+
+    def _load_checkpoint(self) -> dict:
+        with np.load(self.ckpt / "state.npz") as z:
+            return {k: z[k] for k in z.files}
+
+    def _restore_solver(self, st):
+        from .fem.newton import StepRecord
+        from .fem.element import volume_geometry
+        s = self.solver
+        s.u = st["u"].copy()
+        s.grad_acc = st["grad_acc"].copy()
+        s.top_uz, s.pressure = float(st["top_uz"]), float(st["pressure"])
+        s.step_count, s.trials_total = int(st["step_count"]), int(st["trials_total"])
+        if s.opt.updated_geometry:
+            s.geom = volume_geometry(s.x[self.spec.conn], s.rule)
+        s.records = [StepRecord(**{**d, "reaction_top": np.array(d["reaction_top"])})
+                     for d in json.loads(str(st["records"]))]
+        self.outputs.load_state(self.ckpt)
+        self.log(f"resumed from {self.ckpt} at step {s.step_count}")
+
+
+def _record_dict(r) -> dict:
+    d = asdict(r)
+    d["reaction_top"] = np.asarray(d["reaction_top"]).tolist()
+    return {k: (float(v) if isinstance(v, np.floating) else v) for k, v in d.items()}
+
+
+def _hms(s: float) -> str:
+    s = int(max(0, s))
+    return f"{s // 3600}h{s % 3600 // 60:02d}m{s % 60:02d}s" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
+
+
+def run_scene(scene: Scene, out, provide_packing=None, resume=False, log=print) -> dict:
+    return Run(scene, Path(out), provide_packing, resume, log).execute()
