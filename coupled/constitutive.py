@@ -12,6 +12,10 @@ Semantics (one load step, Guo & Zhao 2016 section 2, Fig. 1):
   (rotation included), *always from the committed state*: calling it twice with different
   increments is two independent trials, never an accumulation.
 * ``commit()`` makes the last trial the committed state (after Newton converged).
+* optional ``verify(grad_du) -> Response | None``: a model whose trials are approximate
+  (incremental RVE updates, a surrogate predictor) re-solves the converged increment exactly;
+  the FEM re-checks equilibrium with that response and only it may commit. ``None`` means
+  the last trial already was exact.
 """
 from __future__ import annotations
 

@@ -84,15 +84,27 @@ def contour_figure(spec, x, nodal: np.ndarray, name: str, label: str, path: Path
     pl.close()
 
 
-def run_figures(out: Path, ds, spec, snapshots) -> list[Path]:
-    """figures/stress_strain.png and, from the last snapshot, eps_q and rotation contours."""
+def run_figures(out: Path) -> list[Path]:
+    """figures/stress_strain.png and, from the last field output, ε_q and rotation contours
+    of the run in ``out`` (read back from results.nc and scene.toml)."""
+    import xarray as xr
     from .fem import project_to_nodes
-    folder = Path(out) / "figures"
+    from .run import build_specimen
+    from .scene import load_scene
+    out = Path(out)
+    spec = build_specimen(load_scene(out / "scene.toml"))
+    with xr.open_dataset(out / "results.nc", engine="h5netcdf") as ds:
+        ds = ds.load()
+    snapshots = []
+    if "output_step" in ds.dims:
+        k = ds.sizes["output_step"] - 1
+        fields = {n[len("field_"):]: ds[n].values[k] for n in ds.data_vars if n.startswith("field_")}
+        snapshots = [(int(ds.output_step_number[k]), fields, ds.node_xyz.values[k], None)]
+    folder = out / "figures"
     folder.mkdir(exist_ok=True)
     made = []
     p = folder / "stress_strain.png"
-    stress_strain_figure(ds, p, title=str(ds.attrs.get("scene", "")).split("\n")[1:2][0]
-                         if ds.attrs.get("scene") else "")
+    stress_strain_figure(ds, p, title=f"{spec.kind}, {spec.n_elements} elements")
     made.append(p)
     if not snapshots:
         return made
@@ -126,3 +138,9 @@ def run_figures(out: Path, ds, spec, snapshots) -> list[Path]:
                            [(title, view)], cmap="coolwarm", symmetric=True)
             made.append(p)
     return made
+
+
+if __name__ == "__main__":
+    import sys
+    for f in run_figures(Path(sys.argv[1])):
+        print(f)

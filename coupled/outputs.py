@@ -160,6 +160,11 @@ class RunOutputs:
                                                          ("i",) if a.ndim == 3 else ())
                 data[f"field_{name}"] = (dims, a)
             data["output_step_number"] = ("output_step", np.asarray(out_steps))
+            data["node_xyz"] = (("output_step", "node", "xyz"),
+                                np.asarray([sn[2] for sn in self.snapshots]), {"units": "m"})
+            data["node_displacement"] = (("output_step", "node", "xyz"),
+                                         np.asarray([sn[3] for sn in self.snapshots]),
+                                         {"units": "m"})
         data["tracked_gauss_point"] = ("tracked", np.asarray(self.tracked))
         ds = xr.Dataset(data, attrs={"scene": self.scene.to_toml(), "convention":
                                      "axial/volumetric quantities compression positive; "
@@ -176,5 +181,16 @@ class RunOutputs:
             self._snapshot(solver.step_count, solver, model)
         self.write_results()
         if self.scene.outputs.figures:
-            from .figures import run_figures
-            run_figures(self.out, self.dataset(), self.spec, self.snapshots)
+            render_figures(self.out)
+
+
+def render_figures(run_dir: Path) -> bool:
+    """figures/*.png of a run folder, rendered in a fresh process: VTK's off-screen
+    rendering segfaults in a process that has YADE loaded (serial backend)."""
+    import subprocess
+    import sys
+    r = subprocess.run([sys.executable, "-m", "coupled.figures", str(run_dir)],
+                       capture_output=True, text=True)
+    if r.returncode != 0:
+        print(f"warning: figures of {run_dir} failed:\n{r.stderr[-2000:]}")
+    return r.returncode == 0

@@ -37,7 +37,6 @@ class RVEOptions:
     steps_per_strain: float = 1.0e5
     min_steps: int = 2
     update: str = "incremental"      # incremental | restore
-    restore_ratio: float = 0.5       # incremental: restore when |δ| > ratio·|∇Δu|
     diagnostics: tuple = ()
 
 
@@ -78,7 +77,8 @@ class RVEHost:
         for a in assignments:
             rve = RVE(a.packing, steps_per_strain=options.steps_per_strain,
                       min_steps=options.min_steps, label=f"gp{a.gauss_point}")
-            rve.checkpoint()
+            if options.update == "restore":
+                rve.checkpoint()
             self.rves[a.gauss_point] = rve
             self.applied[a.gauss_point] = None
             s, t = rve.stress_and_tangent()
@@ -90,14 +90,15 @@ class RVEHost:
             if self.applied[gp] is not None:
                 raise RuntimeError("save() between a trial and its commit")
             rve.save(Path(folder) / f"gp{gp:06d}.yade.gz")
-        return len(self.rves)
+        return {}
 
     def cmd_reload(self, folder):
         """Continue every RVE from its state file in ``folder`` (written by save)."""
         out = {}
         for gp, rve in self.rves.items():
             rve.load_file(Path(folder) / f"gp{gp:06d}.yade.gz")
-            rve.checkpoint()
+            if self.options.update == "restore":
+                rve.checkpoint()
             self.applied[gp] = None
             out[gp] = rve.stress_and_tangent()
         return out
@@ -121,7 +122,14 @@ class RVEHost:
 
     # -- Newton rounds
     def cmd_trial(self, increments: dict):
-        """Solve every point's ∇Δu from its committed state (see RVEOptions.update)."""
+        """Solve every point's ∇Δu of the current step.
+
+        The first trial of a step starts from the committed state, which is the RVE's current
+        state. Later trials (Newton iterations, or a cut step) either restart from the
+        checkpoint (update = 'restore', the authors' scheme) or apply only the correction from
+        the previous trial's state (update = 'incremental': no restore, no checkpoint; the
+        committed state then carries the iteration path of its step).
+        """
         out = {}
         for gp, g in increments.items():
             rve, prev = self.rves[gp], self.applied[gp]
@@ -130,8 +138,7 @@ class RVEHost:
                 continue
             if prev is None:
                 res = rve.solve(g)
-            elif self.options.update == "incremental" and \
-                    np.abs(g - prev).max() <= self.options.restore_ratio * np.abs(g).max():
+            elif self.options.update == "incremental":
                 res = rve.solve(correction(g, prev))
             else:
                 rve.restore()
@@ -143,22 +150,17 @@ class RVEHost:
             out[gp] = self.last[gp]
         return out
 
-    def cmd_commit(self, _):
-        """The last trials become the committed states; return the diagnostics asked for."""
+    def cmd_commit(self, diagnose):
+        """The last trials become the committed states; return the diagnostics asked for
+        (at every point, or only at the points listed in ``diagnose``)."""
         out = {}
         for gp, rve in self.rves.items():
-            rve.checkpoint()
+            if self.options.update == "restore":
+                rve.checkpoint()
             self.applied[gp] = None
-            out[gp] = rve.diagnostics(self.options.diagnostics)
+            if diagnose is None or gp in diagnose:
+                out[gp] = rve.diagnostics(self.options.diagnostics)
         return out
-
-    def cmd_revert(self, _):
-        """Drop uncommitted trials (the RVEs go back to their checkpoints)."""
-        for gp, rve in self.rves.items():
-            if self.applied[gp] is not None:
-                rve.restore()
-                self.applied[gp] = None
-        return True
 
     def cmd_stats(self, _):
         return {"restores": self.restores, "rves": len(self.rves)}
@@ -207,16 +209,22 @@ class WorkerDied(RuntimeError):
 
 
 def _guarded(host: RVEHost, cmd, payload):
+    """(status, value, busy seconds, DEM stepping seconds) of one command on a worker."""
+    from .dem import engine
+    t0, s0 = time.perf_counter(), engine.STEPPING_SECONDS[0]
     try:
-        return ("ok", host.handle(cmd, payload))
+        value, status = host.handle(cmd, payload), "ok"
     except Exception:  # the master re-raises with the worker's traceback
-        return ("error", traceback.format_exc())
+        value, status = traceback.format_exc(), "error"
+    return (status, value, time.perf_counter() - t0, engine.STEPPING_SECONDS[0] - s0)
 
 
-def _unwrap(worker, reply):
-    status, value = reply
+def _unwrap(worker, reply, timings=None):
+    status, value, busy, stepping = reply
     if status != "ok":
         raise WorkerError(f"worker {worker} failed:\n{value}")
+    if timings is not None:
+        timings.append((busy, stepping))
     return value
 
 
@@ -232,8 +240,9 @@ class SerialBackend:
     def n_workers(self):
         return 1
 
-    def call(self, messages):
-        return [_unwrap(i, _guarded(h, c, p)) for i, (h, (c, p)) in enumerate(zip(self.hosts, messages))]
+    def call(self, messages, timings=None):
+        return [_unwrap(i, _guarded(h, c, p), timings)
+                for i, (h, (c, p)) in enumerate(zip(self.hosts, messages))]
 
     def close(self):
         self.call([("close", None)])
@@ -283,7 +292,7 @@ class ProcessBackend:
     def n_workers(self):
         return len(self.conns)
 
-    def call(self, messages):
+    def call(self, messages, timings=None):
         for w, (conn, msg) in enumerate(zip(self.conns, messages)):
             try:
                 conn.send(msg)
@@ -295,7 +304,7 @@ class ProcessBackend:
                 replies.append(conn.recv())
             except (EOFError, ConnectionResetError, OSError) as exc:
                 raise WorkerDied(w, f"exit code {self.procs[w].exitcode}") from exc
-        return [_unwrap(w, r) for w, r in enumerate(replies)]
+        return [_unwrap(w, r, timings) for w, r in enumerate(replies)]
 
     def close(self):
         for conn in self.conns:
@@ -326,10 +335,11 @@ class MPIBackend:
     def n_workers(self):
         return self.comm.Get_size() - 1
 
-    def call(self, messages):
+    def call(self, messages, timings=None):
         for w, msg in enumerate(messages):
             self.comm.send(msg, dest=w + 1, tag=1)
-        return [_unwrap(w, self.comm.recv(source=w + 1, tag=2)) for w in range(len(messages))]
+        return [_unwrap(w, self.comm.recv(source=w + 1, tag=2), timings)
+                for w in range(len(messages))]
 
     def close(self):
         for w in range(self.n_workers):
@@ -364,19 +374,32 @@ def make_backend(kind: str, workers: int = 0):
 
 @dataclass
 class Timing:
-    """Wall seconds of the pool's rounds, split as the run summary reports them."""
+    """Wall seconds of the pool's rounds, split as the run summary reports them.
+
+    Per round the critical path is the busiest worker: ``dem_wall`` sums its DEM stepping,
+    ``worker_wall`` its whole command time (stepping, restores, checkpoints, homogenization,
+    diagnostics); what the master waited beyond that is ``transport`` (messages, pickling,
+    serialized scenes, load imbalance).
+    """
 
     rounds: int = 0
-    wall: float = 0.0          # master-side wall time of all rounds
-    dem_wall: float = 0.0      # Σ rounds max over workers of their DEM stepping time
-    solve_wall: float = 0.0    # Σ rounds max over workers of their whole solve time
+    wall: float = 0.0
+    worker_wall: float = 0.0
+    dem_wall: float = 0.0
     solves: int = 0
     dem_steps: int = 0
 
+    def add(self, wall, timings):
+        self.rounds += 1
+        self.wall += wall
+        if timings:
+            busiest = max(timings)
+            self.worker_wall += busiest[0]
+            self.dem_wall += busiest[1]
+
     @property
     def transport(self) -> float:
-        """Round time not spent solving: messages, (de)serialization, waiting."""
-        return max(0.0, self.wall - self.solve_wall)
+        return max(0.0, self.wall - self.worker_wall)
 
 
 class RVEPool:
@@ -397,6 +420,7 @@ class RVEPool:
         bounds = np.linspace(0, n, w + 1).round().astype(int)
         self.shards = [np.arange(bounds[i], bounds[i + 1]) for i in range(w)]
         self._last_trial = None
+        self.diagnose = None     # Gauss points diagnosed at the next commit (None: all)
         if transport == "resident":
             init = self._round("load", [(options, [self.assignments[g] for g in s])
                                         for s in self.shards])
@@ -447,8 +471,9 @@ class RVEPool:
             raise RuntimeError("commit() without a trial")
         _, self._stress, self._tangent = self._last_trial
         if self.transport == "resident":
-            diags = self._round("commit", [None] * len(self.shards))
-            self.diagnostics = _stack_diagnostics([diags[g] for g in range(self.n_points)])
+            only = None if self.diagnose is None else set(int(g) for g in self.diagnose)
+            diags = self._round("commit", [only] * len(self.shards))
+            self.diagnostics = self._merge_diagnostics(diags)
         else:
             self._blobs = self._pending_blobs
             if self.options.diagnostics:
@@ -460,10 +485,20 @@ class RVEPool:
         if self.on_round is not None:
             self.on_round("commit", None, self.diagnostics)
 
-    def revert(self) -> None:
-        if self.transport == "resident":
-            self._round("revert", [None] * len(self.shards))
-        self._last_trial = None
+    def _merge_diagnostics(self, diags: dict) -> dict:
+        """Diagnostics of the committed state; points not diagnosed this time get NaN."""
+        if not self.options.diagnostics or not diags:
+            return {}
+        some = next(iter(diags.values()))
+        out = {}
+        for k, v in some.items():
+            if k == "contacts":
+                continue
+            arr = np.full((self.n_points, *np.shape(v)), np.nan)
+            for g, d in diags.items():
+                arr[g] = d[k]
+            out[k] = arr
+        return out
 
     def save_states(self, folder: Path) -> None:
         """Committed RVE states to files (restart checkpoints)."""
@@ -501,39 +536,23 @@ class RVEPool:
 
     # -- rounds
     def _round(self, cmd, payloads) -> dict:
-        t0 = time.perf_counter()
-        replies = self.backend.call([(cmd, p) for p in payloads])
-        self.timing.wall += time.perf_counter() - t0
+        t0, timings = time.perf_counter(), []
+        replies = self.backend.call([(cmd, p) for p in payloads], timings)
+        self.timing.add(time.perf_counter() - t0, timings)
         merged = {}
         for r in replies:
             merged.update(r)
-        if cmd == "trial":
-            self._account(replies, lambda v: (v[3], v[4], v[2]))
+        if cmd in ("trial", "solve_serialized"):
+            steps = 3 if cmd == "solve_serialized" else 2
+            self.timing.solves += sum(1 for v in merged.values() if v[steps])
+            self.timing.dem_steps += sum(int(v[steps]) for v in merged.values())
         return merged
 
     def _round_serialized(self, increments: dict, blobs: dict, diagnostics=False) -> dict:
-        t0 = time.perf_counter()
         payloads = [(self.options, [(int(g), blobs[g], self.assignments[g].packing,
                                      increments[g], diagnostics) for g in s])
                     for s in self.shards]
-        replies = self.backend.call([("solve_serialized", p) for p in payloads])
-        self.timing.wall += time.perf_counter() - t0
-        merged = {}
-        for r in replies:
-            merged.update(r)
-        if any(v is not None for v in increments.values()):
-            self._account(replies, lambda v: (v[4], v[5], v[3]))
-        return merged
-
-    def _account(self, replies, pick):
-        t = self.timing
-        t.rounds += 1
-        solve = [sum(pick(v)[0] for v in r.values()) for r in replies]
-        step = [sum(pick(v)[1] for v in r.values()) for r in replies]
-        t.solve_wall += max(solve) if solve else 0.0
-        t.dem_wall += max(step) if step else 0.0
-        t.solves += sum(len(r) for r in replies)
-        t.dem_steps += sum(int(pick(v)[2]) for r in replies for v in r.values())
+        return self._round("solve_serialized", payloads)
 
 
 def _stack_diagnostics(per_point: list[dict]) -> dict:

@@ -111,7 +111,8 @@ class Run:
         sv = scene.solver
         self.options = SolverOptions(rtol_force=sv.rtol_force, rtol_disp=sv.rtol_disp,
                                      criterion=sv.criterion, max_iter=sv.max_iterations,
-                                     max_cuts=sv.max_cuts,
+                                     max_cuts=sv.max_cuts, anderson=sv.anderson,
+                                     predictor=sv.predictor,
                                      min_jacobian_ratio=sv.min_jacobian_ratio)
         self.progress_state = {"iter": 0}
         self.solver = Solver(self.spec, self.model, self.bc, self.options,
@@ -185,6 +186,9 @@ class Run:
         if not self.resume:
             self.outputs.initial(self.solver, self.model)
         t_loop = time.perf_counter()
+        timing = getattr(self.model, "timing", None)
+        dem0 = timing.dem_wall if timing else 0.0
+        self._pool_wall0 = timing.wall if timing else 0.0
         t_solver = 0.0
         t_out = 0.0
         failure = None
@@ -212,10 +216,16 @@ class Run:
         if self.solver.failure is not None:
             failure = str(self.solver.failure)
             self.log(f"run stopped: {failure}")
+        loop = time.perf_counter() - t_loop
+        dem_loop = (timing.dem_wall - dem0) if timing else 0.0
         t2 = time.perf_counter()
         self.outputs.finish(self.solver, self.model)
         t_out += time.perf_counter() - t2
         summary = self._summary(t_solver, t_out, failure)
+        n_steps = max(1, self.solver.step_count - self.first_step + 1)
+        summary.update(loop_seconds=loop, seconds_per_step=loop / n_steps,
+                       loop_dem_stepping=dem_loop,
+                       outside_dem_stepping_share=1 - dem_loop / loop if loop > 0 else 1.0)
         (self.out / "summary.json").write_text(json.dumps(summary, indent=1))
         if self.solve_log is not None:
             self.solve_log.close()
@@ -224,6 +234,11 @@ class Run:
         return summary
 
     def _start_step(self):
+        if hasattr(self.model, "diagnose"):
+            # diagnostics everywhere only where fields are written; the tracked points always
+            nxt = self.solver.step_count + 1
+            out_step = nxt % self.scene.outputs.every == 0 or nxt == self.scene.loading.steps
+            self.model.diagnose = None if out_step else self.outputs.tracked
         if self.solve_log is not None:
             self.solve_log.start_step(len(self.solver.records), self.solver.gauss_points(),
                                       self.model.stress)
@@ -233,9 +248,10 @@ class Run:
         recs = self.solver.records
         timing = getattr(self.model, "timing", None)
         log_s = self.solve_log.seconds if self.solve_log else 0.0
-        dem = timing.solve_wall if timing else 0.0
+        dem = timing.worker_wall if timing else 0.0
         transport = timing.transport if timing else 0.0
-        fem = max(0.0, t_solver - (timing.wall if timing else 0.0) - log_s)
+        pool_loop = (timing.wall - self._pool_wall0) if timing else 0.0
+        fem = max(0.0, t_solver - pool_loop - log_s)
         return {
             "scene": self.scene.scene.name,
             "completed": failure is None and bool(recs) and recs[-1].step == self.scene.loading.steps,
@@ -252,7 +268,6 @@ class Run:
                 "dem": dem, "dem_stepping": timing.dem_wall if timing else 0.0,
                 "fem": fem, "transport": transport, "logging": log_s,
                 "other": max(0.0, wall - dem - fem - transport - log_s)},
-            "outside_dem_stepping_share": (1 - (timing.dem_wall / wall)) if timing else 1.0,
             "peak_axial_stress": max((r.nominal_axial_stress for r in recs), default=0.0),
             "final_axial_strain": recs[-1].axial_strain if recs else 0.0,
             "host": socket.gethostname(),

@@ -102,12 +102,18 @@ SECTIONS: dict[str, list[Key]] = {
         _k("steps", "int", 50, "load steps", lo=1, hi=100000),
     ],
     "solver": [
-        _k("rtol_force", "float", 1e-2, "force residual / reaction for convergence", positive=True),
+        _k("rtol_force", "float", 3e-2, "force residual / reaction for convergence (the DEM "
+           "stress of a few-hundred-particle RVE is rough at ~1%: tighter stalls)", positive=True),
         _k("rtol_disp", "float", 1e-2, "the authors' ||δu||/||Δu|| criterion", positive=True),
         _k("criterion", "str", "force", "which criterion decides",
            choices=("force", "disp", "both", "either")),
-        _k("max_iterations", "int", 10, "Newton iterations per attempt", lo=1, hi=200),
+        _k("max_iterations", "int", 12, "Newton iterations per attempt", lo=1, hi=200),
         _k("max_cuts", "int", 4, "halvings of a step that does not converge", lo=0, hi=20),
+        _k("predictor", "str", "extrapolate", "first Newton iterate of a step: the previous "
+           "step's increment scaled ('extrapolate') or the committed tangent ('tangent', as "
+           "the authors)", choices=("extrapolate", "tangent")),
+        _k("anderson", "int", 4, "Anderson acceleration depth of the Newton steps (0: plain "
+           "Newton with the eq. 9 tangent, as the authors)", lo=0, hi=20),
         _k("min_jacobian_ratio", "float", 0.02, "stop when an element's min/max det J falls "
            "below this", lo=0.0, hi=1.0),
     ],

@@ -148,8 +148,9 @@ def test_diagnostics_follow_their_formulas(sheared):
     assert np.trace(d["fabric"]) == pytest.approx(1.0, abs=1e-12)
     assert 0 <= d["fabric_anisotropy"] < 1.0
     c = sheared.contacts()
-    active = np.linalg.norm(c.normal_force, axis=1) > 0
-    assert d["coordination_number"] == pytest.approx(2 * active.sum() / 300)
+    assert d["coordination_number"] == pytest.approx(2 * len(c) / 300, rel=1e-12)
+    # YADE's C++ fabric (used in production) is eq. 14 over the same contacts
+    np.testing.assert_allclose(d["fabric"], H.fabric_tensor(c.normal), rtol=0, atol=1e-12)
     assert d["mean_rotation"].shape == (3,) and np.all(np.isfinite(d["mean_rotation"]))
     assert sheared.diagnostics(()) == {}
     with pytest.raises(ValueError, match="allowed"):

@@ -60,6 +60,12 @@ def _yade():
         path = _yade_python_dir()
         if path not in sys.path:
             sys.path.append(path)
+        # YADE's boot runs `__builtins__.name = ...` in __main__'s namespace, where a
+        # spawned worker (multiprocessing) has the builtins dict instead of the module
+        import builtins
+        main = sys.modules.get("__main__")
+        if main is not None and not isinstance(getattr(main, "__builtins__", builtins), type(builtins)):
+            main.__builtins__ = builtins
         import yade  # noqa: F401  (boots YADE)
         from yade import pack, utils, wrapper
         from yade.minieigenHP import Matrix3, Vector3
@@ -166,17 +172,19 @@ def _release_scene(idx: int) -> None:
     _free_scenes.append(idx)
 
 
+_PAIRS = [(0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1)]  # YADE's Voigt order
+_VOIGT = np.zeros((3, 3), int)
+for _a, (_i, _j) in enumerate(_PAIRS):
+    _VOIGT[_i, _j] = _VOIGT[_j, _i] = _a
+_ROW = np.broadcast_to(_VOIGT[:, :, None, None], (3, 3, 3, 3))
+_COL = np.broadcast_to(_VOIGT[None, None, :, :], (3, 3, 3, 3))
+_UPPER = (np.minimum(_ROW, _COL), np.maximum(_ROW, _COL))
+
+
 def _voigt_upper_to_full(m6) -> np.ndarray:
     """YADE's 6×6 (xx, yy, zz, yz, xz, xy; upper triangle filled) → 3×3×3×3 with symmetries."""
-    pairs = [(0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1)]
-    t = np.zeros((3, 3, 3, 3))
-    for a, (i, j) in enumerate(pairs):
-        for b, (k, l) in enumerate(pairs):
-            v = m6[min(a, b), max(a, b)]
-            for (ii, jj) in {(i, j), (j, i)}:
-                for (kk, ll) in {(k, l), (l, k)}:
-                    t[ii, jj, kk, ll] = v
-    return t
+    m = np.array([[m6[i, j] for j in range(6)] for i in range(6)])
+    return m[_UPPER]
 
 
 def _matrix3(a) -> "object":
@@ -189,9 +197,20 @@ def _array3(m) -> np.ndarray:
     return np.array([[m[i, j] for j in range(3)] for i in range(3)], dtype=float)
 
 
+STEPPING_SECONDS = [0.0]  # wall time spent in DEM stepping by this process (for timings)
+
+
 def _advance(O, n: int) -> None:
     """n DEM steps. ``O.run(n, True)`` waits in 40 ms ticks (measured: 1 to 100 steps all take
     40 ms), so short runs step from Python (~9 µs per step more) and long ones use run()."""
+    t0 = time.perf_counter()
+    try:
+        _advance_untimed(O, n)
+    finally:
+        STEPPING_SECONDS[0] += time.perf_counter() - t0
+
+
+def _advance_untimed(O, n: int) -> None:
     if n > 4000:
         O.run(int(n), True)
     else:
@@ -203,6 +222,31 @@ def _advance(O, n: int) -> None:
 def steps_for_increment(grad_du: np.ndarray, steps_per_strain: float, min_steps: int) -> int:
     """ns = max(n_min, ⌈steps_per_strain · max|∇Δu|⌉), the authors' rule (simDEM.shear3D)."""
     return max(int(min_steps), int(math.ceil(steps_per_strain * float(np.max(np.abs(grad_du))))))
+
+
+def matrix_root_increment(g: np.ndarray, n: int) -> np.ndarray:
+    """A with (I + A)^n = I + g: exp(log(I + g)/n) − I by series for the small increments of a
+    load step (scipy's fractional_matrix_power costs ~2 ms; this ~20 µs), scipy otherwise."""
+    norm = np.abs(g).sum(axis=1).max()
+    if norm >= 0.3:
+        return scipy.linalg.fractional_matrix_power(np.eye(3) + g, 1.0 / n).real - np.eye(3)
+    log, term, k = np.zeros((3, 3)), np.eye(3), 1
+    while True:  # log(I + g) = Σ (−1)^{k+1} g^k / k
+        term = term @ g
+        add = term / k if k % 2 else -term / k
+        log += add
+        if np.abs(add).max() < 1e-19 or k > 60:
+            break
+        k += 1
+    a = log / n
+    out, term, k = np.zeros((3, 3)), np.eye(3), 1
+    while True:  # exp(a) − I = Σ a^k / k!
+        term = term @ a / k
+        out += term
+        if np.abs(term).max() < 1e-19 or k > 30:
+            break
+        k += 1
+    return out
 
 
 def _check_increment(grad_du) -> np.ndarray:
@@ -241,6 +285,7 @@ class RVE:
         _mark_counter[0] += 1
         self._mark = f"femxdem-rve-{os.getpid()}-{_mark_counter[0]}"
         self._has_checkpoint = False
+        self._radii = None
         self.closed = False
 
     # -- scene handling
@@ -275,11 +320,13 @@ class RVE:
 
     def from_bytes(self, data: bytes) -> None:
         self._activate().stringToScene(data)
+        self._radii = None
 
     def load_file(self, path: str | os.PathLike) -> None:
         """Replace this RVE's state by a saved packing or RVE state file."""
         self._activate().load(str(path))
         self._has_checkpoint = False
+        self._radii = None
 
     def save(self, path: str | os.PathLike) -> None:
         self._activate().save(str(path))
@@ -291,7 +338,7 @@ class RVE:
         O = self._activate()
         ns = steps_for_increment(g, self.steps_per_strain, self.min_steps)
         # (I + L dt)^ns = I + ∇Δu exactly, since YADE updates h ← (I + L dt) h each step
-        step_map = scipy.linalg.fractional_matrix_power(np.eye(3) + g, 1.0 / ns).real - np.eye(3)
+        step_map = matrix_root_increment(g, ns)
         O.cell.velGrad = _matrix3(step_map / O.dt)
         _advance(O, ns)
         # YADE's cell integrates the velocity gradient one step late (measured: after ns steps
@@ -366,7 +413,9 @@ class RVE:
 
     @property
     def radii(self) -> np.ndarray:
-        return np.array([b.shape.radius for b in self._activate().bodies])
+        if self._radii is None:  # radii never change: read them once
+            self._radii = np.array([b.shape.radius for b in self._activate().bodies])
+        return self._radii
 
     @property
     def dt(self) -> float:
@@ -395,13 +444,13 @@ class RVE:
         if not names:
             return {}
         out = {}
-        need_contacts = {"fabric", "fabric_anisotropy", "coordination_number", "contacts"} & set(names)
-        c = self.contacts() if need_contacts else None
+        y = _yade()
+        self._activate()
         if "void_ratio" in names:
             out["void_ratio"] = float(void_ratio(self.volume, self.radii))
         if "fabric" in names or "fabric_anisotropy" in names:
-            active = np.linalg.norm(c.normal_force, axis=1) > 0
-            phi = fabric_tensor(c.normal[active])
+            # eq. 14 over the real contacts, by YADE's C++ loop (tested against fabric_tensor)
+            phi = _array3(y.utils.fabricTensor(splitTensor=False)[0])
             if "fabric" in names:
                 out["fabric"] = phi
             if "fabric_anisotropy" in names:
@@ -409,12 +458,11 @@ class RVE:
         if "mean_rotation" in names:
             out["mean_rotation"] = mean_rotation(self.particle_rotations())
         if "coordination_number" in names:
-            active = np.linalg.norm(c.normal_force, axis=1) > 0
-            out["coordination_number"] = coordination_number(int(active.sum()), self.n_particles)
+            out["coordination_number"] = float(y.utils.avgNumInteractions())
         if "unbalanced_force" in names:
             out["unbalanced_force"] = self.unbalanced_force()
         if "contacts" in names:
-            out["contacts"] = c
+            out["contacts"] = self.contacts()
         return out
 
     # -- stress-controlled paths (pure-DEM element tests)

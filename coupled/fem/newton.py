@@ -122,10 +122,21 @@ class SolverOptions:
     linear_solver: str = "auto"   # auto | splu (direct) | bicgstab | cg (Jacobi-preconditioned)
     direct_max_dofs: int = 20000  # auto: splu up to this many free DOFs, bicgstab above
     iterative_rtol: float = 1e-10
+    # Anderson acceleration of the Newton steps (depth m; 0 = plain Newton). The RVE tangent
+    # (eq. 9) is the contacts' elastic stiffness, far stiffer than a yielding packing, so plain
+    # iterations contract only linearly; mixing the last m steps restores fast convergence.
+    anderson: int = 0
+    # first iterate of a step: "tangent" solves K_n δ = R_n with the committed tangent;
+    # "extrapolate" scales the previous step's converged Δu to this step's platen increment
+    # (monotonic loading: the pattern of the last step is a far better guess than the
+    # elastic tangent of a yielding material), falling back to "tangent" at the first step
+    predictor: str = "tangent"
 
     def __post_init__(self):
         if self.criterion not in ("force", "disp", "both", "either"):
             raise ValueError("criterion must be force|disp|both|either")
+        if self.predictor not in ("tangent", "extrapolate"):
+            raise ValueError("predictor must be tangent|extrapolate")
         if self.linear_solver not in ("auto", "splu", "bicgstab", "cg"):
             raise ValueError("linear_solver must be auto|splu|bicgstab|cg")
 
@@ -221,6 +232,7 @@ class Solver:
         self.step_count = 0
         self.trials_total = 0
         self.records: list[StepRecord] = []
+        self._last_increment = None   # (Δu, platen Δu_z) of the last committed (sub)step
         self.failure: FEMError | None = None
         self.top_nodes = np.unique(bc.axial_dofs // 3)
         self.top_area0 = specimen.facet_area("top", self.x0, self.rule)
@@ -309,11 +321,17 @@ class Solver:
         # iteration 0: committed stress and tangent on x_n
         x_load = x_n if (upd and o.pressure_stiffness) else None
         R = self._external(x_n, p_end) - asm.internal_force(self.geom, self.model.stress)
-        K, lift = asm.stiffness(self.geom, self.model.tangent, x_load, p_end, prescribed)
         du = prescribed.copy()
-        du[asm.free_dofs] = self._solve(K, R[asm.free_dofs] - lift)
+        last = self._last_increment
+        if o.predictor == "extrapolate" and last is not None and last[1] != 0 and dw != 0:
+            du[asm.free_dofs] = last[0][asm.free_dofs] * (dw / last[1])
+        else:
+            K, lift = asm.stiffness(self.geom, self.model.tangent, x_load, p_end, prescribed)
+            du[asm.free_dofs] = self._solve(K, R[asm.free_dofs] - lift)
         rd = 1.0
         fh, dh = [], []
+        xs, fs = [], []  # Anderson history: iterates and their Newton steps (free DOFs)
+        verify = getattr(self.model, "verify", None)
         for k in range(1, o.max_iter + 1):
             U = du.reshape(-1, 3)
             x_t = x_n + U if upd else x_n
@@ -338,8 +356,25 @@ class Solver:
                 self.progress(IterationInfo(step, substep, frac, k, rf, rd,
                                             time.perf_counter() - t0))
             if self._converged(rf, rd, r_abs):
-                return _Trial(U.copy(), H, geom_t, x_t, f_int - f_ext, self.top_uz + dw,
-                              p_end, fh, dh)
+                # a model whose trials are approximate (incremental RVE updates, a surrogate)
+                # re-solves the converged increment exactly; only that response may commit
+                exact = verify(H) if verify is not None else None
+                if exact is None:
+                    return _Trial(U.copy(), H, geom_t, x_t, f_int - f_ext, self.top_uz + dw,
+                                  p_end, fh, dh)
+                resp = exact
+                self.trials_total += 1
+                f_int = asm.internal_force(geom_t, resp.stress)
+                R = f_ext - f_int
+                r_abs = float(np.linalg.norm(R[asm.free_dofs]))
+                rf = r_abs / ref if ref > 0 else (0.0 if r_abs == 0 else np.inf)
+                fh.append(rf)
+                dh.append(rd)
+                if self._converged(rf, rd, r_abs):
+                    return _Trial(U.copy(), H, geom_t, x_t, f_int - f_ext, self.top_uz + dw,
+                                  p_end, fh, dh)
+                xs.clear()
+                fs.clear()
             if not np.isfinite(rf) or rf > o.divergence:
                 raise NotConverged(fh, "diverged")
             if k == o.max_iter:
@@ -347,6 +382,8 @@ class Solver:
             K, _ = asm.stiffness(geom_t, resp.tangent, x_t if (upd and o.pressure_stiffness)
                                  else None, p_end)
             delta = self._solve(K, R[asm.free_dofs])
+            if o.anderson > 0:
+                delta = _anderson(xs, fs, du[asm.free_dofs], delta, o.anderson)
             du[asm.free_dofs] += delta
             nu = np.linalg.norm(du)
             rd = float(np.linalg.norm(delta) / nu) if nu > 0 else 0.0
@@ -354,6 +391,7 @@ class Solver:
 
     def _commit(self, tr: _Trial, step, substep, frac, cuts, t0) -> StepRecord:
         self.model.commit()
+        self._last_increment = (tr.du.reshape(-1).copy(), tr.top_uz - self.top_uz)
         self.u += tr.du
         if self.opt.updated_geometry:
             self.geom = tr.geom
@@ -422,3 +460,20 @@ class Solver:
                     self.failure = err
                     return
                 raise
+
+
+def _anderson(xs: list, fs: list, x: np.ndarray, f: np.ndarray, depth: int) -> np.ndarray:
+    """Anderson-accelerated step (type II, mixing 1) from the iterate x and its Newton step f.
+
+    With ΔX, ΔF the differences of the last ``depth`` iterates and steps, γ minimizes
+    ||f − ΔF γ|| and the step becomes f − (ΔX + ΔF) γ (Walker & Ni 2011).
+    """
+    xs.append(x.copy())
+    fs.append(f.copy())
+    del xs[:-depth - 1], fs[:-depth - 1]
+    if len(fs) < 2:
+        return f
+    dF = np.diff(np.array(fs), axis=0).T
+    dX = np.diff(np.array(xs), axis=0).T
+    gamma, *_ = np.linalg.lstsq(dF, f, rcond=None)
+    return f - (dX + dF) @ gamma
