@@ -47,6 +47,11 @@ class Assignment:
     rve_id: str
 
 
+def state_file(folder, gauss_point: int) -> Path:
+    """Where a run's checkpoint keeps one RVE state (uncompressed: fast to write and read)."""
+    return Path(folder) / f"gp{gauss_point:06d}.yade"
+
+
 def correction(g_new: np.ndarray, g_old: np.ndarray) -> np.ndarray:
     """δ with (I + δ)(I + ∇Δu_old) = I + ∇Δu_new: the increment from the previous trial."""
     eye = np.eye(3)
@@ -89,14 +94,14 @@ class RVEHost:
         for gp, rve in self.rves.items():
             if self.applied[gp] is not None:
                 raise RuntimeError("save() between a trial and its commit")
-            rve.save(Path(folder) / f"gp{gp:06d}.yade.gz")
+            rve.save(state_file(folder, gp))
         return {}
 
     def cmd_reload(self, folder):
         """Continue every RVE from its state file in ``folder`` (written by save)."""
         out = {}
         for gp, rve in self.rves.items():
-            rve.load_file(Path(folder) / f"gp{gp:06d}.yade.gz")
+            rve.load_file(state_file(folder, gp))
             if self.options.update == "restore":
                 rve.checkpoint()
             self.applied[gp] = None
@@ -508,13 +513,13 @@ class RVEPool:
         else:
             self._round("save_serialized", [
                 (self.options, [(int(g), self._blobs[g], self.assignments[g].packing,
-                                 str(folder / f"gp{g:06d}.yade.gz")) for g in s])
+                                 str(state_file(folder, g))) for g in s])
                 for s in self.shards])
 
     def reload_states(self, folder: Path) -> None:
         """Continue from the state files in ``folder``: the same evolution as a resumed run."""
         n = self.n_points
-        self.assignments = [Assignment(a.gauss_point, str(folder / f"gp{a.gauss_point:06d}.yade.gz"),
+        self.assignments = [Assignment(a.gauss_point, str(state_file(folder, a.gauss_point)),
                                        a.rve_id) for a in self.assignments]
         if self.transport == "resident":
             res = self._round("reload", [str(folder)] * len(self.shards))

@@ -23,7 +23,7 @@ import numpy as np
 from .fem import (FEMError, LinearElastic, Solver, SolverOptions, axial_loading, cube_mesh,
                   cylinder_mesh, platen_bc)
 from .outputs import RunOutputs
-from .pool import Assignment, RVEOptions, RVEPool, make_backend
+from .pool import Assignment, RVEOptions, RVEPool, make_backend, state_file
 from .scene import Scene
 
 
@@ -145,7 +145,7 @@ class Run:
         files = [provide_packing(sc, req) for req in requests]
         rve_ids = [files[i][1] for i in index]
         if self.state0 is not None:  # resume: every RVE from its checkpointed state
-            paths = [str(self.ckpt / "rves" / f"gp{g:06d}.yade.gz") for g in range(n)]
+            paths = [str(state_file(self.ckpt / "rves", g)) for g in range(n)]
         else:
             paths = [files[i][0] for i in index]
         assignments = [Assignment(g, paths[g], rve_ids[g]) for g in range(n)]
@@ -284,7 +284,9 @@ class Run:
             self.model.save_states(tmp / "rves")
         np.savez(tmp / "state.npz", u=s.u, grad_acc=s.grad_acc, top_uz=s.top_uz,
                  pressure=s.pressure, step_count=s.step_count, trials_total=s.trials_total,
-                 stress=self.model.stress, tangent=self.model.tangent,
+                 stress=self.model.stress, tangent=self.model.tangent, x_geom=s.x_geom,
+                 last_du=(s._last_increment[0] if s._last_increment else np.zeros(0)),
+                 last_dw=(s._last_increment[1] if s._last_increment else 0.0),
                  log_rows=self.solve_log.rows if self.solve_log else 0,
                  records=json.dumps([_record_dict(r) for r in s.records]))
         self.outputs.save_state(tmp)
@@ -310,8 +312,11 @@ class Run:
         s.grad_acc = st["grad_acc"].copy()
         s.top_uz, s.pressure = float(st["top_uz"]), float(st["pressure"])
         s.step_count, s.trials_total = int(st["step_count"]), int(st["trials_total"])
-        if s.opt.updated_geometry:
-            s.geom = volume_geometry(s.x[self.spec.conn], s.rule)
+        if s.opt.updated_geometry:  # exactly the committed geometry, not x0 + u re-rounded
+            s.x_geom = st["x_geom"].copy()
+            s.geom = volume_geometry(s.x_geom[self.spec.conn], s.rule)
+        if st["last_du"].size:
+            s._last_increment = (st["last_du"].copy(), float(st["last_dw"]))
         s.records = [StepRecord(**{**d, "reaction_top": np.array(d["reaction_top"])})
                      for d in json.loads(str(st["records"]))]
         self.outputs.load_state(self.ckpt)

@@ -11,9 +11,14 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 @pytest.fixture(scope="session")
 def packing_cache(tmp_path_factory) -> Path:
-    """Packings consolidated by this session (FEMXDEM_TEST_CACHE keeps them across runs)."""
+    """Packings consolidated by this session (FEMXDEM_TEST_CACHE keeps them across runs).
+
+    Also the cache of every `femxdem` subprocess the tests start (FEMXDEM_CACHE)."""
     keep = os.environ.get("FEMXDEM_TEST_CACHE")
-    return Path(keep) if keep else tmp_path_factory.mktemp("packings")
+    base = Path(keep) if keep else tmp_path_factory.mktemp("cache")
+    os.environ["FEMXDEM_CACHE"] = str(base)
+    from rve_sampling.packing import default_cache_dir
+    return default_cache_dir()
 
 
 @pytest.fixture(scope="session")

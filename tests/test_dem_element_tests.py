@@ -76,7 +76,7 @@ def test_history_follows_eq7_eq8(histories):
 
 
 def test_cli_rve_test_writes_valid_history_and_png(tmp_path, packing_cache):
-    env = dict(os.environ, FEMXDEM_CACHE=str(packing_cache.parent / "cli-cache"))
+    env = dict(os.environ)
     exe = Path(sys.executable).with_name("femxdem")
     out = tmp_path / "ctc"
     r = subprocess.run([str(exe), "rve-test", "--path", "cte", "--particles", "60", "--void-ratio",

@@ -233,6 +233,7 @@ class Solver:
         self.trials_total = 0
         self.records: list[StepRecord] = []
         self._last_increment = None   # (Δu, platen Δu_z) of the last committed (sub)step
+        self.x_geom = self.x0
         self.failure: FEMError | None = None
         self.top_nodes = np.unique(bc.axial_dofs // 3)
         self.top_area0 = specimen.facet_area("top", self.x0, self.rule)
@@ -392,6 +393,8 @@ class Solver:
     def _commit(self, tr: _Trial, step, substep, frac, cuts, t0) -> StepRecord:
         self.model.commit()
         self._last_increment = (tr.du.reshape(-1).copy(), tr.top_uz - self.top_uz)
+        if self.opt.updated_geometry:
+            self.x_geom = tr.x  # the coordinates self.geom was computed on (for restarts)
         self.u += tr.du
         if self.opt.updated_geometry:
             self.geom = tr.geom

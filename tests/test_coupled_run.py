@@ -1,0 +1,168 @@
+"""Coupled FEM×DEM runs with real YADE RVEs in real worker processes and MPI ranks:
+identical numbers for any backend and worker count, resume after SIGKILL, a valid log."""
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import xarray as xr
+
+EXE = str(Path(sys.executable).with_name("femxdem"))
+
+SMALL = """
+[scene]
+name = "small"
+[specimen]
+size = [0.05, 0.05, 0.1]
+elements = [1, 1, 2]
+[rve]
+particles = 60
+void_ratio = 0.62
+seed = 4
+[loading]
+test = "{test}"
+axial_strain = {strain}
+steps = {steps}
+[parallel]
+backend = "{backend}"
+workers = {workers}
+[outputs]
+fields = ["displacement", "eps_q", "stress", "void_ratio", "mean_rotation"]
+every = 2
+checkpoint_every = 2
+figures = false
+"""
+
+
+def scene(tmp_path, name="scene.toml", test="ctc", strain=0.006, steps=3, backend="local",
+          workers=2):
+    p = tmp_path / name
+    p.write_text(SMALL.format(test=test, strain=strain, steps=steps, backend=backend,
+                              workers=workers))
+    return p
+
+
+def femxdem(*args, mpi_ranks=0, timeout=900):
+    cmd = [EXE, *map(str, args)]
+    if mpi_ranks:
+        cmd = ["mpirun", "--allow-run-as-root", "--oversubscribe", "-n", str(mpi_ranks), *cmd]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    return r.stdout
+
+
+def results(run_dir):
+    with xr.open_dataset(Path(run_dir) / "results.nc", engine="h5netcdf") as ds:
+        return {k: ds[k].values for k in ds.data_vars}
+
+
+def assert_same_numbers(a, b):
+    assert a.keys() == b.keys()
+    for k in a:
+        assert np.array_equal(a[k], b[k], equal_nan=True), k
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory, packing_cache):
+    """The small scene on 2 local worker processes."""
+    d = tmp_path_factory.mktemp("ref")
+    out = femxdem("run", scene(d), "--out", d / "run")
+    assert "3 committed steps" in out or "committed steps" in out
+    return d / "run"
+
+
+def test_results_and_outputs_of_a_run(reference):
+    r = results(reference)
+    assert r["axial_strain"][-1] == pytest.approx(0.006)
+    assert np.all(r["axial_stress"][1:] > 1.2e5)      # CTC loads the top beyond p0
+    assert r["field_stress"].shape[1:] == (16, 3, 3)  # 2 elements x 8 Gauss points
+    for f in ("rve_log.h5", "summary.json", "vtk/step_00003.vtu", "scene.toml"):
+        assert (reference / f).exists(), f
+    import json
+    s = json.loads((reference / "summary.json").read_text())
+    assert s["completed"] and s["dem_solves"] > 0 and s["dem_steps"] > 0
+    assert set(s["time_breakdown"]) >= {"dem", "fem", "transport", "logging", "other"}
+    assert len(s["newton_iterations"]) == s["committed_substeps"]
+
+
+@pytest.mark.parametrize("backend,workers,ranks", [("serial", 1, 0), ("local", 1, 0),
+                                                   ("mpi", 0, 3)])
+def test_same_numbers_for_any_backend_and_worker_count(reference, tmp_path, backend, workers,
+                                                       ranks):
+    out = tmp_path / "run"
+    femxdem("run", scene(tmp_path, backend=backend, workers=workers), "--out", out,
+            mpi_ranks=ranks)
+    assert_same_numbers(results(out), results(reference))
+
+
+def test_log_holds_every_solve_and_validates(reference):
+    from data_schema import read_records, validate
+    assert validate(reference / "rve_log.h5") == []
+    rec = read_records(reference / "rve_log.h5")
+    r = results(reference)
+    committed = rec["committed"]
+    # one committed solve per Gauss point and committed step, equal to the results' stress
+    assert committed.sum() == 16 * (len(r["axial_strain"]) - 1)
+    last = (rec["step"] == rec["step"].max()) & committed
+    order = np.argsort(rec["gauss_point"][last])
+    assert np.array_equal(rec["stress"][last][order], r["field_stress"][-1])
+    # diagnostics: of committed states only; everywhere at output steps (the last one)
+    assert np.all(np.isfinite(rec["void_ratio"][last]))
+    assert np.all(np.isnan(rec["void_ratio"][~committed]))
+
+
+def _run_and_kill(scene_file, out, after_line):
+    """Start a run and SIGKILL it once it printed ``after_line``; returns what it printed."""
+    p = subprocess.Popen([EXE, "run", str(scene_file), "--out", str(out)],
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                         start_new_session=True)
+    seen = []
+    for line in p.stdout:
+        seen.append(line)
+        if line.startswith(after_line):
+            os.killpg(p.pid, signal.SIGKILL)  # the master and its workers, at once
+            break
+    p.wait(timeout=60)
+    assert p.returncode == -signal.SIGKILL, "".join(seen)
+    return seen
+
+
+def test_resume_after_sigkill_equals_uninterrupted_run(tmp_path, packing_cache):
+    sc = scene(tmp_path, steps=6)
+    full = tmp_path / "full"
+    femxdem("run", sc, "--out", full)
+    killed = tmp_path / "killed"
+    _run_and_kill(sc, killed, "step    5/6")
+    # the log of a killed run is valid and holds every step committed before the kill
+    from data_schema import read_records, validate
+    assert validate(killed / "rve_log.h5") == []
+    steps = read_records(killed / "rve_log.h5", ["step", "committed"])
+    assert steps["committed"].sum() >= 16 * 4
+    assert (killed / "checkpoint" / "state.npz").exists()
+    femxdem("run", sc, "--out", killed, "--resume")
+    assert_same_numbers(results(killed), results(full))
+    a = read_records(full / "rve_log.h5", ["stress", "grad_du", "committed"])
+    b = read_records(killed / "rve_log.h5", ["stress", "grad_du", "committed"])
+    for k in a:
+        assert np.array_equal(a[k], b[k]), k
+
+
+def test_resume_without_checkpoint_is_refused(tmp_path, packing_cache):
+    r = subprocess.run([EXE, "run", str(scene(tmp_path)), "--out", str(tmp_path / "none"),
+                        "--resume"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and "no checkpoint" in r.stderr
+
+
+def test_bad_scene_is_refused_before_any_dem(tmp_path):
+    p = tmp_path / "bad.toml"
+    p.write_text('[loading]\ntest = "ctx"\n')
+    r = subprocess.run([EXE, "run", str(p), "--out", str(tmp_path / "o")], capture_output=True,
+                       text=True, timeout=120)
+    assert r.returncode == 2 and "[loading].test must be one of" in r.stderr
+    assert not (tmp_path / "o" / "rve_log.h5").exists()
