@@ -36,7 +36,8 @@ class RVEOptions:
 
     steps_per_strain: float = 1.0e5
     min_steps: int = 2
-    update: str = "incremental"      # incremental | restore
+    update: str = "restore"          # restore | incremental
+    restore_ratio: float = 0.5       # incremental: restore when |δ| > ratio·max_points |∇Δu|
     diagnostics: tuple = ()
 
 
@@ -82,8 +83,7 @@ class RVEHost:
         for a in assignments:
             rve = RVE(a.packing, steps_per_strain=options.steps_per_strain,
                       min_steps=options.min_steps, label=f"gp{a.gauss_point}")
-            if options.update == "restore":
-                rve.checkpoint()
+            rve.checkpoint()
             self.rves[a.gauss_point] = rve
             self.applied[a.gauss_point] = None
             s, t = rve.stress_and_tangent()
@@ -102,8 +102,7 @@ class RVEHost:
         out = {}
         for gp, rve in self.rves.items():
             rve.load_file(state_file(folder, gp))
-            if self.options.update == "restore":
-                rve.checkpoint()
+            rve.checkpoint()
             self.applied[gp] = None
             out[gp] = rve.stress_and_tangent()
         return out
@@ -126,15 +125,17 @@ class RVEHost:
         return True
 
     # -- Newton rounds
-    def cmd_trial(self, increments: dict):
+    def cmd_trial(self, payload):
         """Solve every point's ∇Δu of the current step.
 
         The first trial of a step starts from the committed state, which is the RVE's current
-        state. Later trials (Newton iterations, or a cut step) either restart from the
-        checkpoint (update = 'restore', the authors' scheme) or apply only the correction from
-        the previous trial's state (update = 'incremental': no restore, no checkpoint; the
-        committed state then carries the iteration path of its step).
+        state. Later trials either restart from the checkpoint (update = 'restore', the
+        authors' scheme) or, with update = 'incremental', apply only the correction from the
+        previous trial's state (no restore; the committed state then carries the iteration
+        path of its step), except after a step cut (the increment shrank: a correction would
+        unload the packing), which restores.
         """
+        increments, scale = payload
         out = {}
         for gp, g in increments.items():
             rve, prev = self.rves[gp], self.applied[gp]
@@ -143,7 +144,8 @@ class RVEHost:
                 continue
             if prev is None:
                 res = rve.solve(g)
-            elif self.options.update == "incremental":
+            elif self.options.update == "incremental" and \
+                    np.abs(g - prev).max() <= self.options.restore_ratio * scale:
                 res = rve.solve(correction(g, prev))
             else:
                 rve.restore()
@@ -160,8 +162,7 @@ class RVEHost:
         (at every point, or only at the points listed in ``diagnose``)."""
         out = {}
         for gp, rve in self.rves.items():
-            if self.options.update == "restore":
-                rve.checkpoint()
+            rve.checkpoint()
             self.applied[gp] = None
             if diagnose is None or gp in diagnose:
                 out[gp] = rve.diagnostics(self.options.diagnostics)
@@ -459,7 +460,9 @@ class RVEPool:
         if grad_du.shape != (n, 3, 3):
             raise ValueError(f"grad_du must have shape ({n}, 3, 3), got {grad_du.shape}")
         if self.transport == "resident":
-            res = self._round("trial", [{int(g): grad_du[g] for g in s} for s in self.shards])
+            scale = float(np.abs(grad_du).max())  # a cut step shrinks it: then restore
+            res = self._round("trial", [({int(g): grad_du[g] for g in s}, scale)
+                                        for s in self.shards])
         else:
             res = self._round_serialized({g: grad_du[g] for g in range(n)}, self._blobs)
             self._pending_blobs = {g: res[g][0] for g in range(n)}

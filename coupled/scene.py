@@ -83,10 +83,12 @@ SECTIONS: dict[str, list[Key]] = {
            "DEM steps per unit strain: ns = max(min_steps, ⌈steps_per_strain·max|∇Δu|⌉)",
            positive=True),
         _k("min_steps", "int", 2, "fewest DEM steps of one RVE solve", lo=1),
-        _k("update", "str", "incremental",
-           "how Newton iterations after the first reach their trial: 'incremental' applies the "
-           "correction from the previous trial's state; 'restore' restarts every trial from "
-           "the start-of-step checkpoint", choices=("incremental", "restore")),
+        _k("update", "str", "restore",
+           "how Newton iterations after the first reach their trial: 'restore' restarts every "
+           "trial from the start-of-step checkpoint (the authors' scheme, the reference); "
+           "'incremental' applies only the correction from the previous trial's state "
+           "(cheaper, but the committed state carries the iteration path: measured softer, "
+           "see docs/results.md)", choices=("restore", "incremental")),
     ],
     "weak_zone": [
         _k("rows", "ints", [], "element layers (z index, 0 = bottom) made weak; [] = none; "
