@@ -9,6 +9,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..invariants import (deviator, deviatoric_strain, deviatoric_stress, mean_stress,  # noqa: F401
+                          symmetric, volumetric_strain)
+
 
 @dataclass(frozen=True)
 class ContactSet:
@@ -40,11 +43,6 @@ def love_stress(contacts: ContactSet, volume: float) -> np.ndarray:
     return np.einsum("ci,cj->ij", contacts.force, contacts.branch) / volume
 
 
-def symmetric(a: np.ndarray) -> np.ndarray:
-    """Symmetric part over the last two axes."""
-    return 0.5 * (a + np.swapaxes(a, -1, -2))
-
-
 def homogenized_tangent(contacts: ContactSet, volume: float) -> np.ndarray:
     """Tangent operator, eq. (9), with the minor symmetries of the strain it acts on.
 
@@ -60,34 +58,6 @@ def homogenized_tangent(contacts: ContactSet, volume: float) -> np.ndarray:
     d = (np.einsum("c,cij,ckl->ijkl", contacts.kn, sn, sn)
          + np.einsum("c,cij,ckl->ijkl", contacts.ks, st, st))
     return d / volume
-
-
-def mean_stress(stress: np.ndarray) -> np.ndarray:
-    """p = −tr σ / 3, eq. (7), compression positive."""
-    return -np.trace(stress, axis1=-2, axis2=-1) / 3.0
-
-
-def deviator(a: np.ndarray) -> np.ndarray:
-    """dev a = a − (tr a / 3) I over the last two axes."""
-    tr = np.trace(a, axis1=-2, axis2=-1)
-    return a - tr[..., None, None] / 3.0 * np.eye(3)
-
-
-def deviatoric_stress(stress: np.ndarray) -> np.ndarray:
-    """q = sqrt(3/2 dev σ : dev σ), eq. (7)."""
-    s = deviator(symmetric(stress))
-    return np.sqrt(1.5 * np.einsum("...ij,...ij->...", s, s))
-
-
-def volumetric_strain(strain: np.ndarray) -> np.ndarray:
-    """ε_v = −tr ε, eq. (8), compression positive."""
-    return -np.trace(strain, axis1=-2, axis2=-1)
-
-
-def deviatoric_strain(strain: np.ndarray) -> np.ndarray:
-    """ε_q = sqrt(2/3 dev ε : dev ε), eq. (8)."""
-    e = deviator(symmetric(strain))
-    return np.sqrt(2.0 / 3.0 * np.einsum("...ij,...ij->...", e, e))
 
 
 def fabric_tensor(normals: np.ndarray) -> np.ndarray:

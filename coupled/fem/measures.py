@@ -8,34 +8,10 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 
+from ..invariants import (deviatoric_strain, deviatoric_stress, mean_stress,  # noqa: F401
+                          volumetric_strain)
 from .element import HexS2Rule, volume_geometry
 from .mesh import Specimen
-
-
-def _dev(t: np.ndarray) -> np.ndarray:
-    return t - np.trace(t, axis1=-2, axis2=-1)[..., None, None] / 3.0 * np.eye(3)
-
-
-def mean_stress(sigma: np.ndarray) -> np.ndarray:
-    """p = −tr σ / 3 (eq. 7), compression positive."""
-    return -np.trace(sigma, axis1=-2, axis2=-1) / 3.0
-
-
-def deviatoric_stress(sigma: np.ndarray) -> np.ndarray:
-    """q = sqrt(3/2 dev σ : dev σ) (eq. 7)."""
-    s = _dev(sigma)
-    return np.sqrt(1.5 * np.einsum("...ij,...ij->...", s, s))
-
-
-def volumetric_strain(eps: np.ndarray) -> np.ndarray:
-    """ε_v = −tr ε (eq. 8), compression positive."""
-    return -np.trace(eps, axis1=-2, axis2=-1)
-
-
-def deviatoric_strain(eps: np.ndarray) -> np.ndarray:
-    """ε_q = sqrt(2/3 dev ε : dev ε) (eq. 8)."""
-    e = _dev(0.5 * (eps + np.swapaxes(eps, -1, -2)))
-    return np.sqrt(2.0 / 3.0 * np.einsum("...ij,...ij->...", e, e))
 
 
 def axial_strain(top_uz: float, height0: float) -> float:
