@@ -1,7 +1,7 @@
 """Run figures: the nominal stress–strain curve and contours rendered off-screen (Figs. 6–11).
 
-Contours use the last field snapshot projected to the nodes (L2 projection of the 8 Gauss
-values per element): ε_q on the outer faces and on the vertical diagonal slices (cube) or
+Contours use the last field snapshot averaged to the nodes (element means around each
+vertex: the L2 projection overshoots, e.g. to ε_q < 0): ε_q on the outer faces and on the vertical diagonal slices (cube) or
 horizontal slices (cylinder); the mean particle rotation θ_x on the y–z mid-plane and θ_y
 on the x–z mid-plane (eq. 16), as the paper draws them.
 """
@@ -123,7 +123,7 @@ def run_figures(out: Path) -> list[Path]:
                       ("vertical mid-plane y = 0", {"slice": ((0, 1, 0), c), "look": (0, -1, 0.1)})]
     if "eps_q" in fields:
         p = folder / f"eps_q_step{step:05d}.png"
-        nodal = project_to_nodes(spec, fields["eps_q"], x)
+        nodal = project_to_nodes(spec, fields["eps_q"], x, method="mean")
         contour_figure(spec, x, nodal, "eps_q", "eps_q (-)", p, face_views, cmap="jet")
         made.append(p)
     if "mean_rotation" in fields:
@@ -132,7 +132,7 @@ def run_figures(out: Path) -> list[Path]:
         views = [("theta_x on the y-z mid-plane, seen from +x", {"slice": ((1, 0, 0), c), "look": (1, 0, 0)}),
                  ("theta_y on the x-z mid-plane, seen from +y", {"slice": ((0, 1, 0), c), "look": (0, 1, 0)})]
         for comp, (title, view) in zip((0, 1), views):
-            nodal = project_to_nodes(spec, rot[:, comp], x)
+            nodal = project_to_nodes(spec, rot[:, comp], x, method="mean")
             p = folder / f"rotation_{'xy'[comp]}_step{step:05d}.png"
             contour_figure(spec, x, nodal, f"theta_{'xy'[comp]}", f"theta_{'xy'[comp]} (rad)", p,
                            [(title, view)], cmap="coolwarm", symmetric=True)

@@ -33,7 +33,9 @@ def project_to_nodes(spec: Specimen, values: np.ndarray, x: np.ndarray | None = 
     integrated with the same Gauss points); ``"extrapolate"`` extrapolates each element's 8
     Gauss values to its vertices and averages over the elements sharing a vertex.
     Mid-edge nodes get the mean of their edge's vertices (the trilinear value).  Both
-    reproduce fields that are trilinear in the element coordinates exactly.
+    reproduce fields that are trilinear in the element coordinates exactly.  ``"mean"``
+    averages the element means around each vertex: smoother, first order, but never outside
+    the range of the Gauss values (contour plots of ε_q ≥ 0 stay ≥ 0).
     """
     rule = rule or HexS2Rule()
     if rule.n_qp != 8:
@@ -54,15 +56,17 @@ def project_to_nodes(spec: Specimen, values: np.ndarray, x: np.ndarray | None = 
         rhs = np.zeros((nv, g.shape[2]))
         np.add.at(rhs, vconn, np.einsum("qa,eq,eqc->eac", N1, dV, g))
         vert = sla.splu(M).solve(rhs)
-    elif method == "extrapolate":
-        ext = np.linalg.inv(N1)                                       # vertex ← Gauss
-        ve = np.einsum("aq,eqc->eac", ext, g)
+    elif method in ("extrapolate", "mean"):
+        if method == "extrapolate":
+            ve = np.einsum("aq,eqc->eac", np.linalg.inv(N1), g)      # vertex ← Gauss
+        else:  # each element's Gauss mean at its vertices: bounded by the data, no overshoot
+            ve = np.broadcast_to(g.mean(axis=1, keepdims=True), (E, 8, g.shape[2]))
         acc = np.zeros((nv, g.shape[2]))
         np.add.at(acc, vconn, ve)
         cnt = np.bincount(vconn.ravel(), minlength=nv)
         vert = acc / cnt[:, None]
     else:
-        raise ValueError("method must be l2|extrapolate")
+        raise ValueError("method must be l2|extrapolate|mean")
     out = np.empty((spec.n_nodes, g.shape[2]))
     out[:nv] = vert
     mids, ends = spec.edge_nodes
