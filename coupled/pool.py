@@ -275,42 +275,70 @@ class ProcessBackend:
 
     def __init__(self, n_workers: int):
         import multiprocessing as mp
-        ctx = mp.get_context("spawn")
-        self.conns, self.procs = [], []
+        self._ctx = mp.get_context("spawn")
+        self.conns, self.procs = [None] * n_workers, [None] * n_workers
+        for w in range(n_workers):
+            self._start(w)
+
+    def _start(self, w: int) -> None:
         env_before = os.environ.get("OMP_NUM_THREADS")
         os.environ["OMP_NUM_THREADS"] = "1"
         try:
-            for w in range(n_workers):
-                parent, child = ctx.Pipe()
-                p = ctx.Process(target=_process_worker, args=(child, w), daemon=True,
-                                name=f"femxdem-worker-{w}")
-                p.start()
-                child.close()
-                self.conns.append(parent)
-                self.procs.append(p)
+            parent, child = self._ctx.Pipe()
+            p = self._ctx.Process(target=_process_worker, args=(child, w), daemon=True,
+                                  name=f"femxdem-worker-{w}")
+            p.start()
+            child.close()
         finally:
             if env_before is None:
                 os.environ.pop("OMP_NUM_THREADS", None)
             else:
                 os.environ["OMP_NUM_THREADS"] = env_before
+        self.conns[w], self.procs[w] = parent, p
+
+    def restart(self, w: int) -> None:
+        """A fresh process for worker w (after it died); it holds no RVEs yet."""
+        old = self.procs[w]
+        if old is not None and old.is_alive():
+            old.kill()
+        if old is not None:
+            old.join(timeout=10)
+        self._start(w)
+
+    @property
+    def pids(self) -> list[int]:
+        return [p.pid for p in self.procs]
 
     @property
     def n_workers(self):
         return len(self.conns)
 
-    def call(self, messages, timings=None):
-        for w, (conn, msg) in enumerate(zip(self.conns, messages)):
+    def call(self, messages, timings=None, workers=None):
+        """Send one message to each worker (or to ``workers`` only) and gather the replies.
+        A worker that died raises WorkerDied after the others' replies are collected
+        (``WorkerDied.replies`` holds them, by worker), so that the round can be completed."""
+        workers = list(range(self.n_workers)) if workers is None else list(workers)
+        dead = {}
+        for w, msg in zip(workers, messages):
             try:
-                conn.send(msg)
+                self.conns[w].send(msg)
             except (BrokenPipeError, OSError) as exc:
-                raise WorkerDied(w, str(exc)) from None
-        replies = []
-        for w, conn in enumerate(self.conns):
+                dead[w] = str(exc)
+        replies = {}
+        for w in workers:
+            if w in dead:
+                continue
             try:
-                replies.append(conn.recv())
-            except (EOFError, ConnectionResetError, OSError) as exc:
-                raise WorkerDied(w, f"exit code {self.procs[w].exitcode}") from exc
-        return [_unwrap(w, r, timings) for w, r in enumerate(replies)]
+                replies[w] = self.conns[w].recv()
+            except (EOFError, ConnectionResetError, OSError):
+                dead[w] = f"exit code {self.procs[w].exitcode}"
+        if dead:
+            w = min(dead)
+            err = WorkerDied(w, dead[w])
+            err.dead = sorted(dead)
+            err.replies = {k: _unwrap(k, r, timings) for k, r in replies.items()}
+            raise err
+        return [_unwrap(w, replies[w], timings) for w in workers]
 
     def close(self):
         for conn in self.conns:
@@ -427,6 +455,9 @@ class RVEPool:
         self.shards = [np.arange(bounds[i], bounds[i + 1]) for i in range(w)]
         self._last_trial = None
         self.diagnose = None     # Gauss points diagnosed at the next commit (None: all)
+        # every trial and commit since the RVE states on disk (packings, or the last
+        # checkpoint): what a restarted worker replays
+        self._journal = []
         if transport == "resident":
             init = self._round("load", [(options, [self.assignments[g] for g in s])
                                         for s in self.shards])
@@ -545,8 +576,18 @@ class RVEPool:
     # -- rounds
     def _round(self, cmd, payloads) -> dict:
         t0, timings = time.perf_counter(), []
-        replies = self.backend.call([(cmd, p) for p in payloads], timings)
+        messages = [(cmd, p) for p in payloads]
+        try:
+            replies = self.backend.call(messages, timings)
+        except WorkerDied as err:
+            if not hasattr(self.backend, "restart"):
+                raise
+            replies = self._recover(err, messages, timings)
         self.timing.add(time.perf_counter() - t0, timings)
+        if self.transport == "resident" and cmd in ("trial", "commit"):
+            self._journal.append((cmd, payloads))
+        elif cmd == "reload":
+            self._journal = []
         merged = {}
         for r in replies:
             merged.update(r)
@@ -555,6 +596,23 @@ class RVEPool:
             self.timing.solves += sum(1 for v in merged.values() if v[steps])
             self.timing.dem_steps += sum(int(v[steps]) for v in merged.values())
         return merged
+
+    def _recover(self, err: WorkerDied, messages, timings) -> list:
+        """Restart the dead workers, bring their RVEs back to where they were (load the
+        last states on disk, replay every trial and commit since, in order: the same
+        operations give the same numbers), then repeat the round for them."""
+        replies = dict(err.replies)
+        for w in err.dead:
+            print(f"warning: {err}; restarting it and replaying {len(self._journal)} rounds",
+                  flush=True)
+            self.backend.restart(w)
+            shard = [self.assignments[g] for g in self.shards[w]]
+            self.backend.call([("load", (self.options, shard))], workers=[w])
+            for cmd, payloads in self._journal:
+                p = payloads[w] if cmd == "trial" else set()  # commit: no diagnostics needed
+                self.backend.call([(cmd, p)], workers=[w])
+            replies[w] = self.backend.call([messages[w]], timings, workers=[w])[0]
+        return [replies[w] for w in range(len(messages))]
 
     def _round_serialized(self, increments: dict, blobs: dict, diagnostics=False) -> dict:
         payloads = [(self.options, [(int(g), blobs[g], self.assignments[g].packing,

@@ -154,8 +154,9 @@ class Run:
                              update=r.update, diagnostics=sc.diagnostics)
         par = sc.parallel
         backend = make_backend(par.backend, par.workers)
+        pids = f" (pids {' '.join(map(str, backend.pids))})" if hasattr(backend, "pids") else ""
         self.log(f"RVE pool: {n} RVEs of {r.particles} particles on {backend.n_workers} "
-                 f"{backend.name} worker(s), {par.transport} transport, update={r.update}")
+                 f"{backend.name} worker(s){pids}, {par.transport} transport, update={r.update}")
         pool = RVEPool(assignments, options, backend, transport=par.transport)
         return pool, rve_ids
 

@@ -214,3 +214,25 @@ checkpoint_every = 0
     print("mean |dq|/peak", np.abs(q_fem - q_rve).mean() / peak, "peaks", q_fem.max(), peak)
     assert np.abs(q_fem - q_rve).mean() < 0.06 * peak
     assert abs(q_fem.max() - peak) < 0.12 * peak
+
+
+def test_killed_worker_is_restarted_and_nothing_is_lost(reference, tmp_path):
+    """SIGKILL one worker process mid-run: the master restarts it, replays its RVEs from the
+    states on disk through every trial and commit since, repeats the round, and the run ends
+    with the numbers of the uninterrupted run."""
+    out = tmp_path / "run"
+    p = subprocess.Popen([EXE, "run", str(scene(tmp_path)), "--out", str(out)],
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines, victim = [], None
+    for line in p.stdout:
+        lines.append(line)
+        if line.startswith("RVE pool:"):
+            victim = int(line.split("(pids ")[1].split(")")[0].split()[1])
+        if line.startswith("step    1/3") and victim:
+            os.kill(victim, signal.SIGKILL)
+            victim = 0
+    p.wait(timeout=600)
+    text = "".join(lines)
+    assert p.returncode == 0, text
+    assert "worker 1 died" in text and "replaying" in text
+    assert_same_numbers(results(out), results(reference))
