@@ -24,7 +24,9 @@ class SolveLog:
     def __init__(self, path: Path, run_id: str, rve_ids: list[str], diagnostics=(),
                  attrs: dict | None = None, mode: str = "a", truncate_to: int | None = None):
         self.diagnostics = tuple(d for d in diagnostics if d in _LOGGED)
-        self.writer = RecordWriter(path, "rve_solve", diagnostics=self.diagnostics,
+        # the committed tangent a solve starts from: a predictor's state variable (schema 1.1)
+        self.writer = RecordWriter(path, "rve_solve",
+                                   diagnostics=("tangent_before", *self.diagnostics),
                                    attrs=attrs or {}, mode=mode)
         if truncate_to is not None:  # resume: rows after the checkpoint will be solved again
             self.writer.truncate(truncate_to)
@@ -35,11 +37,13 @@ class SolveLog:
         self.used_predictor = None       # (n,) bool, set by a surrogate-assisted round
         self.seconds = 0.0
 
-    def start_step(self, step: int, gauss_xyz: np.ndarray, stress_before: np.ndarray):
+    def start_step(self, step: int, gauss_xyz: np.ndarray, stress_before: np.ndarray,
+                   tangent_before: np.ndarray):
         """Before the trials of committed (sub)step ``step``; rows of failed attempts of it
         keep ``committed = False`` and are flushed with the step."""
         self.step, self.iteration = step, 0
         self.gauss_xyz, self.stress_before = gauss_xyz, stress_before
+        self.tangent_before = tangent_before
 
     def __call__(self, kind, increments, results):
         t0 = time.perf_counter()
@@ -55,7 +59,7 @@ class SolveLog:
         rows = dict(
             run_id=self.run_id, path_id=-1, step=self.step, iteration=self.iteration,
             gauss_point=gp, gauss_xyz=self.gauss_xyz, rve_id=self.rve_ids, grad_du=g,
-            stress_before=self.stress_before,
+            stress_before=self.stress_before, tangent_before=self.tangent_before,
             stress=np.array([res[i][0] for i in gp]), tangent=np.array([res[i][1] for i in gp]),
             dem_steps=np.array([res[i][2] for i in gp], np.int64),
             seconds=np.array([res[i][3] for i in gp]),

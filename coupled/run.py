@@ -242,7 +242,7 @@ class Run:
             self.model.diagnose = None if out_step else self.outputs.tracked
         if self.solve_log is not None:
             self.solve_log.start_step(len(self.solver.records), self.solver.gauss_points(),
-                                      self.model.stress)
+                                      self.model.stress, self.model.tangent)
 
     def _summary(self, t_solver, t_out, failure):
         wall = time.perf_counter() - self.t_start

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-SCHEMA_VERSION = "1.0"
+SCHEMA_VERSION = "1.1"
 """Schema version "major.minor": minor releases only add variables; major ones break."""
 
 DTYPES = ("float64", "int64", "bool", "str")
@@ -120,6 +120,10 @@ _RVE_SOLVE = [
     _v("stress_before", (3, 3), "float64", "Pa",
        "Cauchy stress at the start of the solve (committed state), tension positive",
        finite=True, equation="eq. 6"),
+    _v("tangent_before", (3, 3, 3, 3), "float64", "Pa",
+       "homogenized tangent of the committed state the solve started from (schema 1.1); "
+       "major and minor symmetric", required=False, finite=True, symmetric=True,
+       equation="eq. 9"),
     _v("stress", (3, 3), "float64", "Pa",
        "homogenized Cauchy stress after the solve (Love formula), tension positive",
        finite=True, equation="eq. 6"),

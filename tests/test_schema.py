@@ -54,7 +54,7 @@ def test_registry_lookup_and_errors():
     assert v.shape == (3, 3, 3, 3) and v.units == "Pa" and v.dtype == "float64"
     assert v.required and v.finite and v.dims == ("i", "j", "k", "l")
     assert S.variable("fabric", "rve_history").equation == "eq. 14"
-    assert S.SCHEMA_VERSION == "1.0" and S.parse_version(S.SCHEMA_VERSION) == (1, 0)
+    assert S.SCHEMA_VERSION == "1.1" and S.parse_version(S.SCHEMA_VERSION) == (1, 1)
     assert set(S.kinds()) >= {"rve_solve", "rve_history"}
     assert "void_ratio_before" in S.optional_names("rve_solve")
     assert "void_ratio_before" not in S.optional_names("rve_history")
@@ -90,7 +90,7 @@ def test_round_trip_dict_and_list_of_dicts(tmp_path):
     assert got["step"].dtype == np.int64 and got["committed"].dtype == bool
     assert got["used_predictor"][:7].tolist() == rows["used_predictor"].tolist()
     attrs = S.read_attrs(path)
-    assert attrs["schema_version"] == "1.0" and attrs["kind"] == "rve_solve"
+    assert attrs["schema_version"] == S.SCHEMA_VERSION and attrs["kind"] == "rve_solve"
     assert attrs["scene"].startswith("[mesh]") and attrs[S.N_ROWS_ATTR] == 10
     assert "created" in attrs
     with h5py.File(path, "r") as f:  # the stored layout
@@ -308,7 +308,7 @@ def test_main_validate_output_and_exit_codes(tmp_path, capsys):
     good = write_file(tmp_path / "good.h5", 4)
     assert S.main_validate([str(good)]) == 0
     assert capsys.readouterr().out.strip() == \
-        f"{good}: valid (4 rows, schema 1.0, kind rve_solve)"
+        f"{good}: valid (4 rows, schema {S.SCHEMA_VERSION}, kind rve_solve)"
     bad = _edit(write_file(tmp_path / "bad.h5", 4),
                 lambda f: f["stress"].attrs.__setitem__("units", "MPa"))
     assert S.main_validate([str(good), str(bad)]) == 1
@@ -368,7 +368,7 @@ def test_history_dataset_round_trip_netcdf(tmp_path):
     data["deviator"] = S.deviator(data["stress"])
     ds = S.history_dataset(data, {"scene": "ctc", "rve_id": "a1b2"})
     assert ds["stress"].dims == ("increment", "i", "j") and ds["p"].dims == ("increment",)
-    assert ds.attrs["kind"] == "rve_history" and ds.attrs["schema_version"] == "1.0"
+    assert ds.attrs["kind"] == "rve_history" and ds.attrs["schema_version"] == S.SCHEMA_VERSION
     # compression positive invariants of a compressed sample
     assert ds["p"][0] == pytest.approx(1e5) and (ds["axial_strain"][1:] > 0).all()
     assert (ds["volumetric_strain"][1:] > 0).all() and (ds["deviator"][1:] > 0).all()
@@ -377,7 +377,7 @@ def test_history_dataset_round_trip_netcdf(tmp_path):
     ds.to_netcdf(path, engine="h5netcdf")
     report = S.validation_report(path)
     assert report.valid, report.summary()
-    assert report.summary() == f"{path}: valid (6 rows, schema 1.0, kind rve_history)"
+    assert report.summary() == f"{path}: valid (6 rows, schema {S.SCHEMA_VERSION}, kind rve_history)"
     back = S.open_history(path)
     np.testing.assert_allclose(back["stress"].values, data["stress"])
     assert back["strain"].attrs["units"] == "1" and back.attrs["scene"] == "ctc"
@@ -448,3 +448,14 @@ def test_docs_reference_lists_every_variable():
             cells = [c.strip() for c in line.split("|")[1:-1]]
             assert cells[2] == var.dtype and cells[3] == (f"`{var.units}`" if var.units else "–")
             assert cells[4] == ("yes" if var.required else "optional"), var.name
+
+
+def test_a_schema_1_0_file_stays_valid_under_1_1(tmp_path):
+    """1.1 only added the optional tangent_before: files written as 1.0 still validate."""
+    path = tmp_path / "old.h5"
+    with S.RecordWriter(path, "rve_solve") as w:
+        w.append(solve_rows(3))
+    with h5py.File(path, "r+") as f:
+        f.attrs["schema_version"] = "1.0"
+    assert S.validate(path) == []
+    assert len(S.read_records(path, ["stress"])["stress"]) == 3
