@@ -263,26 +263,33 @@ def _coerce(sec, spec: Key, v):
     return out
 
 
-def validate_scene(raw: dict, source: str = "", path: str = "") -> Scene:
-    """Check every section and key of a parsed TOML document; fill defaults."""
+def validate_table(raw: dict, sections: dict[str, list[Key]], what: str = "scene") -> dict:
+    """Every section and key of a parsed TOML document checked against ``sections``;
+    defaults filled in. Errors name ``[section].key`` and what is allowed."""
     if not isinstance(raw, dict):
-        raise SceneError("scene: the document must be a TOML table")
-    unknown = [s for s in raw if s not in SECTIONS]
+        raise SceneError(f"{what}: the document must be a TOML table")
+    unknown = [s for s in raw if s not in sections]
     if unknown:
-        raise SceneError(f"scene: unknown section(s) {unknown}; allowed: {list(SECTIONS)}")
+        raise SceneError(f"{what}: unknown section(s) {unknown}; allowed: {list(sections)}")
     data = {}
-    for sec, keys in SECTIONS.items():
+    for sec, keys in sections.items():
         given = raw.get(sec, {})
         if not isinstance(given, dict):
-            raise SceneError(f"scene: [{sec}] must be a table")
+            raise SceneError(f"{what}: [{sec}] must be a table")
         names = {k.name for k in keys}
         extra = [k for k in given if k not in names]
         if extra:
-            raise SceneError(f"scene: unknown key(s) {extra} in [{sec}]; allowed: "
+            raise SceneError(f"{what}: unknown key(s) {extra} in [{sec}]; allowed: "
                              f"{sorted(names)}")
         data[sec] = {k.name: _coerce(sec, k, given[k.name]) if k.name in given else
                      (list(k.default) if isinstance(k.default, list) else k.default)
                      for k in keys}
+    return data
+
+
+def validate_scene(raw: dict, source: str = "", path: str = "") -> Scene:
+    """Check every section and key of a parsed TOML document; fill defaults."""
+    data = validate_table(raw, SECTIONS)
     _cross_checks(data)
     return Scene(data, source, path)
 

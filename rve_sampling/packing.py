@@ -204,3 +204,24 @@ def prepare_packing(spec: PackingSpec, cache_dir: str | os.PathLike | None = Non
             for _, _, tmp in trials:
                 if tmp.exists():
                     tmp.unlink()
+
+
+def spec_from_section(rve, void_ratio: float, seed: int) -> PackingSpec:
+    """The PackingSpec of a scene's (or dataset spec's) [rve] section, at e₀ and seed."""
+    return PackingSpec(
+        n_particles=rve.particles, void_ratio=void_ratio, pressure=rve.pressure, seed=seed,
+        distribution=rve.distribution, radius_min=rve.radius_min, radius_max=rve.radius_max,
+        psd=tuple(zip(rve.psd[0::2], rve.psd[1::2])),
+        contact=ContactModel(young=rve.young, poisson=rve.poisson, friction=rve.friction,
+                             density=rve.density, damping=rve.damping))
+
+
+def packing_provider(log=print):
+    """A run's packing provider: (scene, request) -> (path, packing id), prepared and cached."""
+    def provide(scene, request):
+        p = prepare_packing(spec_from_section(scene.rve, request.void_ratio, request.seed),
+                            log=log)
+        log(f"packing {p.id}: e0={p.void_ratio:.4f} p0={p.pressure:.0f} Pa "
+            f"({'cache' if p.from_cache else f'prepared in {p.seconds:.0f} s'})")
+        return str(p.path), p.id
+    return provide

@@ -6,6 +6,8 @@ import os
 import sys
 from pathlib import Path
 
+from rve_sampling.packing import packing_provider  # noqa: F401  (scripts import it from here)
+
 
 def _cmd_validate(args) -> int:
     from data_schema import main_validate
@@ -45,27 +47,6 @@ def _cmd_packing(args) -> int:
     return 0
 
 
-def packing_provider(log=print):
-    """The run loop's packing provider: scene [rve] + request -> a prepared, cached packing."""
-    from coupled.dem.engine import ContactModel
-    from rve_sampling.packing import PackingSpec, prepare_packing
-
-    def provide(scene, request):
-        r = scene.rve
-        psd = tuple(zip(r.psd[0::2], r.psd[1::2]))
-        spec = PackingSpec(
-            n_particles=r.particles, void_ratio=request.void_ratio, pressure=r.pressure,
-            seed=request.seed, distribution=r.distribution, radius_min=r.radius_min,
-            radius_max=r.radius_max, psd=psd,
-            contact=ContactModel(young=r.young, poisson=r.poisson, friction=r.friction,
-                                 density=r.density, damping=r.damping))
-        p = prepare_packing(spec, log=log)
-        log(f"packing {p.id}: e0={p.void_ratio:.4f} p0={p.pressure:.0f} Pa "
-            f"({'cache' if p.from_cache else f'prepared in {p.seconds:.0f} s'})")
-        return str(p.path), p.id
-    return provide
-
-
 def _parse_overrides(items):
     import tomllib
     out = {}
@@ -103,6 +84,15 @@ def _cmd_run(args) -> int:
     return 0 if summary["completed"] else 1
 
 
+def _cmd_dataset(args) -> int:
+    from rve_sampling.dataset import generate, load_spec
+    spec = load_spec(args.spec)
+    s = generate(spec, Path(args.out))
+    print(f"{args.out}: {s['records']} records ({s['paths']} paths x {s['increments']} "
+          f"increments) in {s['seconds']:.1f} s")
+    return 0
+
+
 def _add_packing_args(p):
     g = p.add_argument_group("packing")
     g.add_argument("--particles", type=int, default=300, help="particles in the RVE (>= 10)")
@@ -132,6 +122,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
                    help="override a scene value (repeatable), e.g. --set loading.steps=10")
     p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("dataset", help="batch strain-path sampling on RVEs into an rve_solve file")
+    p.add_argument("spec", help="dataset spec (TOML: [dataset], [rve], [parallel])")
+    p.add_argument("--out", required=True, help="HDF5 file; an interrupted one is continued")
+    p.set_defaults(func=_cmd_dataset)
 
     p = sub.add_parser("rve-test", help="pure-DEM element test (CTC, CTE, PBC) on one RVE")
     p.add_argument("--path", choices=["ctc", "cte", "pbc"], default="ctc")

@@ -1,0 +1,119 @@
+"""Batch dataset generation on real RVEs in real worker processes: records in the schema,
+deterministic paths, the same content for any worker count and after a killed generation."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from data_schema import read_records, validate
+from rve_sampling.paths import PATH_KINDS, strain_path
+
+EXE = str(Path(sys.executable).with_name("femxdem"))
+SPEC = """
+[dataset]
+name = "ds-test"
+paths = 5
+increments = {increments}
+checkpoint_every = 2
+diagnostics = ["void_ratio", "fabric"]
+[rve]
+particles = 60
+void_ratio = 0.62
+seed = 4
+[parallel]
+backend = "local"
+workers = {workers}
+"""
+
+
+def spec(tmp_path, workers=2, increments=6, name="ds.toml"):
+    p = tmp_path / name
+    p.write_text(SPEC.format(workers=workers, increments=increments))
+    return p
+
+
+def physics(path):
+    r = read_records(path)
+    r.pop("seconds")  # wall time is not content
+    return r
+
+
+def test_paths_are_deterministic_and_sized():
+    for kind in PATH_KINDS:
+        a = strain_path(kind, 12, seed=3, path_id=2, increment_min=5e-4, increment_max=3e-3)
+        b = strain_path(kind, 12, seed=3, path_id=2, increment_min=5e-4, increment_max=3e-3)
+        assert np.array_equal(a, b) and a.shape == (12, 3, 3)
+        m = np.abs(a).max(axis=(1, 2))
+        assert np.all(m <= 3e-3 + 1e-15) and np.all(m >= 5e-4 * 0.2)
+    cyc = strain_path("cyclic", 12, seed=3, path_id=2, increment_min=1e-3, increment_max=1e-3)
+    assert (np.sign(cyc[:, 2, 2]) != np.sign(cyc[0, 2, 2])).any()  # unloading inside
+    walk = strain_path("random_walk", 4, seed=3, path_id=2, increment_min=1e-3, increment_max=1e-3)
+    assert np.abs(walk - walk.transpose(0, 2, 1)).max() > 0  # rotations included
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory, packing_cache):
+    d = tmp_path_factory.mktemp("ds")
+    r = subprocess.run([EXE, "dataset", str(spec(d)), "--out", str(d / "ds.h5")],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout + r.stderr
+    return d / "ds.h5"
+
+
+def test_records_are_valid_and_complete(reference):
+    assert validate(reference) == []
+    r = read_records(reference)
+    assert len(r["step"]) == 5 * 6 and r["committed"].all()
+    assert set(r["path_id"]) == set(range(5)) and (r["gauss_point"] == -1).all()
+    # each record starts where the previous one of its path ended
+    for p in range(5):
+        rows = np.flatnonzero(r["path_id"] == p)
+        assert np.array_equal(r["stress_before"][rows[1:]], r["stress"][rows[:-1]])
+        assert np.array_equal(r["tangent_before"][rows[1:]], r["tangent"][rows[:-1]])
+        assert np.array_equal(r["void_ratio_before"][rows[1:]], r["void_ratio"][rows[:-1]])
+    assert np.isfinite(r["fabric"]).all()
+
+
+def test_same_content_for_one_worker(reference, tmp_path):
+    r = subprocess.run([EXE, "dataset", str(spec(tmp_path, workers=1)), "--out",
+                        str(tmp_path / "ds.h5")], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    a, b = physics(reference), physics(tmp_path / "ds.h5")
+    a.pop("worker"), b.pop("worker")
+    for k in a:
+        assert np.array_equal(a[k], b[k], equal_nan=a[k].dtype.kind == "f"), k
+
+
+def test_killed_generation_resumes_to_the_same_content(reference, tmp_path):
+    out = tmp_path / "ds.h5"
+    p = subprocess.Popen([EXE, "dataset", str(spec(tmp_path)), "--out", str(out)],
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                         start_new_session=True)
+    for line in p.stdout:
+        if line.startswith("increment 3/6"):
+            os.killpg(p.pid, signal.SIGKILL)
+            break
+    p.wait(timeout=60)
+    assert p.returncode == -signal.SIGKILL
+    assert validate(out) == []  # valid after the kill, with what was committed
+    r = subprocess.run([EXE, "dataset", str(spec(tmp_path)), "--out", str(out)],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert "from increment 2" in r.stdout
+    a, b = physics(reference), physics(out)
+    for k in a:
+        assert np.array_equal(a[k], b[k], equal_nan=a[k].dtype.kind == "f"), k
+
+
+def test_bad_spec_is_refused(tmp_path):
+    p = tmp_path / "bad.toml"
+    p.write_text('[dataset]\nkinds = ["spiral"]\n')
+    r = subprocess.run([EXE, "dataset", str(p), "--out", str(tmp_path / "x.h5")],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "[dataset].kinds entries must be among" in r.stderr
