@@ -485,11 +485,26 @@ class RVEPool:
     def tangent(self) -> np.ndarray:
         return self._tangent
 
-    def trial(self, grad_du: np.ndarray) -> Response:
+    def trial(self, grad_du: np.ndarray, points=None) -> Response:
+        """Every point's response to its ∇Δu; with ``points`` only those are solved (the
+        others answer with their committed state; a commit needs a trial of all points)."""
         grad_du = np.asarray(grad_du, float)
         n = self.n_points
         if grad_du.shape != (n, 3, 3):
             raise ValueError(f"grad_du must have shape ({n}, 3, 3), got {grad_du.shape}")
+        if points is not None:
+            if self.transport != "resident":
+                raise ValueError("trials of some points only need resident RVEs")
+            chosen = set(int(g) for g in points)
+            scale = float(np.abs(grad_du).max())
+            res = self._round("trial", [({int(g): grad_du[g] for g in s if int(g) in chosen},
+                                         scale) for s in self.shards])
+            stress, tangent = self._stress.copy(), self._tangent.copy()
+            for g, r in res.items():
+                stress[g], tangent[g] = r[0], r[1]
+            if self.on_round is not None:
+                self.on_round("trial", grad_du, res)
+            return Response(stress, tangent)
         if self.transport == "resident":
             scale = float(np.abs(grad_du).max())  # a cut step shrinks it: then restore
             res = self._round("trial", [({int(g): grad_du[g] for g in s}, scale)

@@ -89,7 +89,7 @@ class Run:
     """One coupled run in its folder; :meth:`execute` does the load steps."""
 
     def __init__(self, scene: Scene, out: Path, provide_packing: PackingProvider | None = None,
-                 resume: bool = False, log=print):
+                 resume: bool = False, log=print, predictor=None):
         self.scene, self.out, self.log = scene, Path(out), log
         self.resume = resume
         self.t_start = time.perf_counter()
@@ -108,6 +108,13 @@ class Run:
         self.n_gauss = self.spec.n_elements * 8
         self.state0 = self._load_checkpoint() if resume else None
         self.model, self.rve_ids = self._build_material(provide_packing)
+        if predictor is not None:
+            if scene.material.kind != "dem" or scene.parallel.transport != "resident":
+                raise ValueError("a surrogate warm start needs material.kind = 'dem' and "
+                                 "parallel.transport = 'resident'")
+            from .warm_start import WarmStartPool
+            self.model = WarmStartPool(self.model, predictor)
+            log("warm start: Newton iterates on the predictor, the DEM verifies every commit")
         sv = scene.solver
         self.options = SolverOptions(rtol_force=sv.rtol_force, rtol_disp=sv.rtol_disp,
                                      criterion=sv.criterion, max_iter=sv.max_iterations,
@@ -124,7 +131,7 @@ class Run:
                 self.out / "rve_log.h5", run_id=scene.scene.name, rve_ids=self.rve_ids,
                 diagnostics=scene.diagnostics, attrs={"scene": scene.to_toml()},
                 truncate_to=int(self.state0["log_rows"]) if resume else None)
-            self.model.on_round = self.solve_log
+            getattr(self.model, "pool", self.model).on_round = self.solve_log
         self.outputs = RunOutputs(scene, self.spec, self.out)
         if resume:
             self._restore_solver(self.state0)
@@ -239,7 +246,8 @@ class Run:
             # diagnostics everywhere only where fields are written; the tracked points always
             nxt = self.solver.step_count + 1
             out_step = nxt % self.scene.outputs.every == 0 or nxt == self.scene.loading.steps
-            self.model.diagnose = None if out_step else self.outputs.tracked
+            getattr(self.model, "pool", self.model).diagnose = (None if out_step
+                                                                else self.outputs.tracked)
         if self.solve_log is not None:
             self.solve_log.start_step(len(self.solver.records), self.solver.gauss_points(),
                                       self.model.stress, self.model.tangent)
@@ -265,6 +273,8 @@ class Run:
             "newton_iterations": [r.iterations for r in recs],
             "trials_total": self.solver.trials_total,
             "restores": self.model.stats()["restores"] if hasattr(self.model, "stats") else 0,
+            "predictor": {k: v for k, v in self.model.stats().items() if k != "restores"}
+            if hasattr(self.model, "predictor") else None,
             "time_breakdown": {
                 "dem": dem, "dem_stepping": timing.dem_wall if timing else 0.0,
                 "fem": fem, "transport": transport, "logging": log_s,
@@ -335,5 +345,6 @@ def _hms(s: float) -> str:
     return f"{s // 3600}h{s % 3600 // 60:02d}m{s % 60:02d}s" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
 
 
-def run_scene(scene: Scene, out, provide_packing=None, resume=False, log=print) -> dict:
-    return Run(scene, Path(out), provide_packing, resume, log).execute()
+def run_scene(scene: Scene, out, provide_packing=None, resume=False, log=print,
+              predictor=None) -> dict:
+    return Run(scene, Path(out), provide_packing, resume, log, predictor).execute()

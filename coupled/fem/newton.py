@@ -374,8 +374,9 @@ class Solver:
                 if self._converged(rf, rd, r_abs):
                     return _Trial(U.copy(), H, geom_t, x_t, f_int - f_ext, self.top_uz + dw,
                                   p_end, fh, dh)
-                xs.clear()
-                fs.clear()
+                # rejected: the model now answers exactly; redo the attempt from the start,
+                # as a run without the approximate model would (same start, same budget)
+                return self._attempt(dw, p_end, step, substep, frac)
             if not np.isfinite(rf) or rf > o.divergence:
                 raise NotConverged(fh, "diverged")
             if k == o.max_iter:

@@ -1,0 +1,86 @@
+"""Surrogate-assisted Newton: a predictor answers the trials, the DEM judges every commit.
+
+:class:`WarmStartPool` wraps an :class:`~coupled.pool.RVEPool` and implements the same
+constitutive interface. In a load step the Newton iterations run on the predictor's stress
+and tangent wherever it is trusted (pure DEM elsewhere, every iteration); once Newton has
+converged, ``verify`` solves every predicted point by DEM from its committed state at the
+converged increment, the FEM re-checks equilibrium with those responses, and from then on
+until the commit every trial is DEM. Only DEM states are ever committed; the log marks the
+solves of warm-started points with ``used_predictor``.
+
+``coupled`` knows the predictor only through :class:`Predictor` below; ``surrogate``
+provides one trained on ``rve_solve`` records.
+"""
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+
+from .constitutive import Response
+
+
+class Predictor(Protocol):
+    def predict(self, stress_before: np.ndarray, tangent_before: np.ndarray,
+                grad_du: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(n,3,3), (n,3,3,3,3), (n,3,3) -> stress (n,3,3), tangent (n,3,3,3,3), trusted (n,)."""
+
+
+class TangentPredictor:
+    """The simplest predictor: σ ≈ σ_n + D_n : sym(∇Δu) with the committed eq. 9 tangent,
+    trusted everywhere (a baseline, and what a surrogate must beat)."""
+
+    def predict(self, stress_before, tangent_before, grad_du):
+        eps = 0.5 * (grad_du + np.swapaxes(grad_du, 1, 2))
+        return (stress_before + np.einsum("nijkl,nkl->nij", tangent_before, eps),
+                tangent_before, np.ones(len(grad_du), bool))
+
+
+class WarmStartPool:
+    def __init__(self, pool, predictor: Predictor):
+        self.pool, self.predictor = pool, predictor
+        self._exact = False
+        self._predicted = np.zeros(pool.n_points, bool)
+        self.predictions = 0        # predictor evaluations (trial rounds answered by it)
+        self.verifications = 0
+
+    def __getattr__(self, name):    # stress, tangent, diagnostics, timing, close, ...
+        return getattr(self.pool, name)
+
+    @property
+    def n_points(self) -> int:
+        return self.pool.n_points
+
+    def trial(self, grad_du: np.ndarray) -> Response:
+        if self._exact:
+            return self.pool.trial(grad_du)
+        s, d, trusted = self.predictor.predict(self.pool.stress, self.pool.tangent, grad_du)
+        s, d = np.array(s, float), np.array(d, float)
+        trusted = np.asarray(trusted, bool) & np.isfinite(s).all(axis=(1, 2)) & \
+            np.isfinite(d).reshape(len(d), -1).all(axis=1)
+        self.predictions += 1
+        self._predicted |= trusted
+        if not trusted.all():       # the guard: pure DEM where the predictor is unsure
+            dem = self.pool.trial(grad_du, points=np.flatnonzero(~trusted))
+            s[~trusted], d[~trusted] = dem.stress[~trusted], dem.tangent[~trusted]
+        return Response(s, d)
+
+    def verify(self, grad_du: np.ndarray) -> Response | None:
+        """The DEM's answer at the converged increment (None: the trial already was DEM)."""
+        if self._exact or not self._predicted.any():
+            return None
+        self.verifications += 1
+        self._exact = True
+        log = self.pool.on_round
+        if log is not None and hasattr(log, "used_predictor"):
+            log.used_predictor[:] = self._predicted
+        return self.pool.trial(grad_du)
+
+    def commit(self) -> None:
+        self.pool.commit()
+        self._exact = False
+        self._predicted[:] = False
+
+    def stats(self) -> dict:
+        return {**self.pool.stats(), "predictions": self.predictions,
+                "verifications": self.verifications}
