@@ -72,7 +72,13 @@ def _cmd_run(args) -> int:
             return 0
     from coupled.run import run_scene
     out = Path(args.out) if args.out else Path("runs") / scene.scene.name
-    summary = run_scene(scene, out, packing_provider(), resume=args.resume)
+    predictor = None
+    if args.surrogate:
+        from data_schema import SCHEMA_VERSION
+        from surrogate import Predictor
+        predictor = Predictor.load(args.surrogate)
+        predictor.check_schema(SCHEMA_VERSION)
+    summary = run_scene(scene, out, packing_provider(), resume=args.resume, predictor=predictor)
     tb = summary["time_breakdown"]
     print(f"\n{out}: {summary['committed_substeps']} committed steps, peak sigma_a = "
           f"{summary['peak_axial_stress'] / 1e3:.1f} kPa, {summary['wall_seconds']:.1f} s "
@@ -90,6 +96,14 @@ def _cmd_dataset(args) -> int:
     s = generate(spec, Path(args.out))
     print(f"{args.out}: {s['records']} records ({s['paths']} paths x {s['increments']} "
           f"increments) in {s['seconds']:.1f} s")
+    return 0
+
+
+def _cmd_compare(args) -> int:
+    from .compare import compare
+    r = compare(args.pure, args.surrogate, args.out)
+    print(r["verdict"])
+    print(f"report: {Path(args.out) / 'report.html'}")
     return 0
 
 
@@ -121,7 +135,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="continue from the last checkpoint")
     p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
                    help="override a scene value (repeatable), e.g. --set loading.steps=10")
+    p.add_argument("--surrogate", metavar="MODEL.pt",
+                   help="warm-start Newton with this predictor; the DEM verifies every step")
     p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("train", help="train the warm-start predictor on rve_solve records")
+    p.add_argument("rest", nargs=argparse.REMAINDER)
+    p.set_defaults(func=lambda a: __import__("surrogate.cli", fromlist=["main_train"]).main_train(a.rest))
+
+    p = sub.add_parser("compare", help="report: a surrogate-assisted run against a pure one")
+    p.add_argument("pure")
+    p.add_argument("surrogate")
+    p.add_argument("--out", required=True)
+    p.set_defaults(func=_cmd_compare)
 
     p = sub.add_parser("dataset", help="batch strain-path sampling on RVEs into an rve_solve file")
     p.add_argument("spec", help="dataset spec (TOML: [dataset], [rve], [parallel])")

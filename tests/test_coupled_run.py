@@ -272,3 +272,9 @@ def test_warm_start_commits_only_dem_states(reference, tmp_path, predictor):
     import json
     pure = json.loads((reference / "summary.json").read_text())
     assert s["dem_solves"] > pure["dem_solves"]
+    from studies.compare import compare
+    rep = compare(reference, tmp_path / "run", tmp_path / "report")
+    assert rep["verdict"].startswith("FAIL") and rep["max_diff_of_peak"] < 1e-6
+    assert rep["fewer_solves"] < 0  # slower, never wrong
+    text = (tmp_path / "report" / "report.md").read_text()
+    assert "DEM solves per committed (sub)step" in text and (tmp_path / "report" / "report.html").exists()

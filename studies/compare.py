@@ -1,0 +1,109 @@
+"""``femxdem compare PURE_DIR SURR_DIR --out DIR``: a surrogate-assisted run against a pure one.
+
+Writes ``report.md`` and ``report.html`` (self-contained, figures inlined) with DEM solves and
+steps per load step, Newton iterations, wall seconds, the nominal stress–strain curves overlaid
+with their difference, the ε_q field difference at the last common output step, and a verdict
+line with the numbers (targets of the issue: ≥ 40 % fewer DEM solves, ≥ 25 % less wall time,
+curves within 1 % of the pure run's peak at every step).
+"""
+from __future__ import annotations
+
+import base64
+import json
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from data_schema import read_records
+
+from .plotting import figure, save
+
+
+def _load(run: Path) -> dict:
+    with xr.open_dataset(run / "results.nc", engine="h5netcdf") as ds:
+        res = {k: ds[k].values for k in ds.data_vars}
+    summary = json.loads((run / "summary.json").read_text())
+    log = read_records(run / "rve_log.h5", ["step", "dem_steps", "used_predictor"]) \
+        if (run / "rve_log.h5").exists() else None
+    return {"results": res, "summary": summary, "log": log, "dir": run}
+
+
+def _per_step(log, key=None):
+    steps = np.unique(log["step"])
+    if key is None:
+        return steps, np.array([(log["step"] == s).sum() for s in steps])
+    return steps, np.array([log[key][log["step"] == s].sum() for s in steps])
+
+
+def compare(pure_dir, surr_dir, out) -> dict:
+    pure, surr = _load(Path(pure_dir)), _load(Path(surr_dir))
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    pe, ps = pure["results"]["axial_strain"], pure["results"]["axial_stress"]
+    se, ss = surr["results"]["axial_strain"], surr["results"]["axial_stress"]
+    peak = float(np.max(ps))
+    diff = np.interp(pe, se, ss) - ps
+    max_diff = float(np.max(np.abs(diff)) / peak)
+    fig, (a1, a2) = figure(2)
+    a1.plot(100 * pe, ps / 1e3, "-", label="pure DEM")
+    a1.plot(100 * se, ss / 1e3, "--", label="surrogate-assisted")
+    a1.set_xlabel("axial strain ε_a (%)")
+    a1.set_ylabel("nominal axial stress σ_a (kPa)")
+    a1.legend()
+    a2.plot(100 * pe, 100 * diff / peak, "-")
+    a2.axhline(1, color="r", lw=0.5)
+    a2.axhline(-1, color="r", lw=0.5)
+    a2.set_xlabel("axial strain ε_a (%)")
+    a2.set_ylabel("σ_a difference (% of pure peak)")
+    for a in (a1, a2):
+        a.grid(alpha=0.3)
+    save(fig, out / "curves.png")
+    eq = None
+    pr, sr = pure["results"], surr["results"]
+    if "field_eps_q" in pr and "field_eps_q" in sr:
+        common = sorted(set(pr["output_step_number"]) & set(sr["output_step_number"]))
+        if common:
+            k = common[-1]
+            a = pr["field_eps_q"][list(pr["output_step_number"]).index(k)]
+            b = sr["field_eps_q"][list(sr["output_step_number"]).index(k)]
+            eq = {"step": int(k), "max_abs": float(np.max(np.abs(a - b))),
+                  "relative_l2": float(np.linalg.norm(a - b) / max(np.linalg.norm(a), 1e-300))}
+    sp, ss_ = pure["summary"], surr["summary"]
+    solves = (sp["dem_solves"], ss_["dem_solves"])
+    wall = (sp.get("loop_seconds", sp["wall_seconds"]), ss_.get("loop_seconds", ss_["wall_seconds"]))
+    fewer = 1 - solves[1] / solves[0]
+    faster = 1 - wall[1] / wall[0]
+    ok = fewer >= 0.40 and faster >= 0.25 and max_diff <= 0.01
+    verdict = (f"{'PASS' if ok else 'FAIL'}: {100 * fewer:.1f} % fewer DEM solves (target 40 %), "
+               f"{100 * faster:.1f} % less wall time in the load steps (target 25 %), "
+               f"max |Δσ_a| = {100 * max_diff:.2f} % of the pure peak (target 1 %)")
+    rows = [("DEM solves", *solves), ("DEM steps", sp["dem_steps"], ss_["dem_steps"]),
+            ("Newton iterations (sum)", sum(sp["newton_iterations"]), sum(ss_["newton_iterations"])),
+            ("wall seconds of the load steps", f"{wall[0]:.1f}", f"{wall[1]:.1f}"),
+            ("committed (sub)steps", sp["committed_substeps"], ss_["committed_substeps"]),
+            ("peak σ_a (kPa)", f"{sp['peak_axial_stress'] / 1e3:.2f}", f"{ss_['peak_axial_stress'] / 1e3:.2f}")]
+    md = [f"# Surrogate-assisted run against the pure coupled run", "",
+          f"pure: `{pure['dir']}`  surrogate-assisted: `{surr['dir']}`", "", f"**{verdict}**", "",
+          "| | pure | surrogate-assisted |", "|---|---|---|"]
+    md += [f"| {r[0]} | {r[1]} | {r[2]} |" for r in rows]
+    if pure["log"] is not None and surr["log"] is not None:
+        st, n_p = _per_step(pure["log"])
+        st2, n_s = _per_step(surr["log"])
+        _, used = _per_step(surr["log"], "used_predictor")
+        md += ["", "DEM solves per committed (sub)step:", "", "| step | pure | surrogate-assisted | of which warm-started |",
+               "|---|---|---|---|"]
+        for i in range(max(len(st), len(st2))):
+            md.append(f"| {i} | {n_p[i] if i < len(n_p) else ''} | {n_s[i] if i < len(n_s) else ''} | "
+                      f"{used[i] if i < len(used) else ''} |")
+    if eq:
+        md += ["", f"ε_q field at output step {eq['step']}: max |Δε_q| = {eq['max_abs']:.3g}, "
+               f"relative L2 difference {eq['relative_l2']:.3g}"]
+    md += ["", "![curves](curves.png)", ""]
+    (out / "report.md").write_text("\n".join(md))
+    png = base64.b64encode((out / "curves.png").read_bytes()).decode()
+    html = "\n".join(md).replace("![curves](curves.png)", f'<img src="data:image/png;base64,{png}">')
+    (out / "report.html").write_text("<html><meta charset='utf-8'><body><pre style='font-family:sans-serif'>"
+                                     + html + "</pre></body></html>")
+    return {"verdict": verdict, "fewer_solves": fewer, "less_wall": faster,
+            "max_diff_of_peak": max_diff, "eps_q": eq, "ok": ok}
