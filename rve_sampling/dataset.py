@@ -85,6 +85,7 @@ def all_paths(spec) -> np.ndarray:
 def generate(spec, out: Path, log=print) -> dict:
     """Run (or continue) the generation of ``spec`` into ``out``."""
     out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
     ckpt = Path(str(out) + ".ckpt")
     d = spec.dataset
     increments = all_paths(spec)
