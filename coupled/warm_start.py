@@ -37,8 +37,14 @@ class TangentPredictor:
 
 
 class WarmStartPool:
-    def __init__(self, pool, predictor: Predictor):
-        self.pool, self.predictor = pool, predictor
+    """``tangent``: the Newton matrix of predictor iterations uses the committed DEM tangent
+    ("committed", default: it only steers the iterations, and a learned tangent can be far
+    off) or the predicted one ("predicted")."""
+
+    def __init__(self, pool, predictor: Predictor, tangent: str = "committed"):
+        if tangent not in ("committed", "predicted"):
+            raise ValueError(f"tangent must be 'committed' or 'predicted', got {tangent!r}")
+        self.pool, self.predictor, self.tangent_source = pool, predictor, tangent
         self._exact = False
         self._predicted = np.zeros(pool.n_points, bool)
         self.predictions = 0        # predictor evaluations (trial rounds answered by it)
@@ -56,6 +62,8 @@ class WarmStartPool:
             return self.pool.trial(grad_du)
         s, d, trusted = self.predictor.predict(self.pool.stress, self.pool.tangent, grad_du)
         s, d = np.array(s, float), np.array(d, float)
+        if self.tangent_source == "committed":
+            d = self.pool.tangent.copy()
         trusted = np.asarray(trusted, bool) & np.isfinite(s).all(axis=(1, 2)) & \
             np.isfinite(d).reshape(len(d), -1).all(axis=1)
         self.predictions += 1
