@@ -139,7 +139,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="warm-start Newton with this predictor; the DEM verifies every step")
     p.set_defaults(func=_cmd_run)
 
-    p = sub.add_parser("train", help="train the warm-start predictor on rve_solve records")
+    p = sub.add_parser("train", help="train the warm-start predictor on rve_solve records",
+                       add_help=False)  # --help goes to surrogate.cli's own parser
     p.add_argument("rest", nargs=argparse.REMAINDER)
     p.set_defaults(func=lambda a: __import__("surrogate.cli", fromlist=["main_train"]).main_train(a.rest))
 
