@@ -139,10 +139,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="warm-start Newton with this predictor; the DEM verifies every step")
     p.set_defaults(func=_cmd_run)
 
-    p = sub.add_parser("train", help="train the warm-start predictor on rve_solve records",
-                       add_help=False)  # --help goes to surrogate.cli's own parser
-    p.add_argument("rest", nargs=argparse.REMAINDER)
-    p.set_defaults(func=lambda a: __import__("surrogate.cli", fromlist=["main_train"]).main_train(a.rest))
+    sub.add_parser("train", help="train the warm-start predictor on rve_solve records "
+                   "(femxdem train --help)")
 
     p = sub.add_parser("compare", help="report: a surrogate-assisted run against a pure one")
     p.add_argument("pure")
@@ -170,6 +168,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["train"]:  # the trainer has its own parser (and --help)
+        from surrogate.cli import main_train
+        return main_train(argv[1:])
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
