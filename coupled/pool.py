@@ -502,6 +502,7 @@ class RVEPool:
             stress, tangent = self._stress.copy(), self._tangent.copy()
             for g, r in res.items():
                 stress[g], tangent[g] = r[0], r[1]
+            self._last_trial = (grad_du, stress, tangent)  # commits only after a full one
             if self.on_round is not None:
                 self.on_round("trial", grad_du, res)
             return Response(stress, tangent)

@@ -278,3 +278,21 @@ def test_warm_start_commits_only_dem_states(reference, tmp_path, predictor):
     assert rep["fewer_solves"] < 0  # slower, never wrong
     text = (tmp_path / "report" / "report.md").read_text()
     assert "DEM solves per committed (sub)step" in text and (tmp_path / "report" / "report.html").exists()
+
+
+class UnsurePredictor:
+    """Trusted nowhere: the guard must send every point to DEM, as a pure run."""
+
+    def predict(self, stress_before, tangent_before, grad_du):
+        return stress_before, tangent_before, np.zeros(len(grad_du), bool)
+
+
+def test_untrusted_predictor_falls_back_to_pure_dem(reference, tmp_path):
+    from coupled.run import run_scene
+    from coupled.scene import load_scene
+    from studies.cli import packing_provider
+    s = run_scene(load_scene(scene(tmp_path, backend="serial")), tmp_path / "run",
+                  packing_provider(log=lambda m: None), log=lambda m: None,
+                  predictor=UnsurePredictor())
+    assert s["completed"] and s["predictor"]["verifications"] == 0
+    assert_same_numbers(results(tmp_path / "run"), results(reference))
