@@ -36,7 +36,7 @@ def _k(*a, **kw):
     return Key(*a, **kw)
 
 
-EFFECTS = ("gravity", "rolling_resistance", "random_field")
+EFFECTS = ("gravity", "random_field")
 DIAGNOSTIC_FIELDS = ("void_ratio", "fabric", "fabric_anisotropy", "mean_rotation",
                      "coordination_number", "unbalanced_force")
 FIELDS = ("displacement", "eps_q", "eps_v", "stress", "p", "q") + DIAGNOSTIC_FIELDS
@@ -143,8 +143,6 @@ SECTIONS: dict[str, list[Key]] = {
     "effects": [
         _k("gravity", "bool", False, "body force ρ g (−z) on the specimen"),
         _k("gravity_density", "float", 1600.0, "bulk density for gravity (kg/m³)", positive=True),
-        _k("rolling_resistance", "float", 0.0,
-           "rolling friction coefficient η_r at contacts (0 = off, as the paper)", lo=0.0, hi=1.0),
         _k("random_field", "bool", False, "Gauss points take different packings "
            "(rve.realizations of them), which the paper did not attempt"),
     ],
