@@ -36,7 +36,6 @@ def _k(*a, **kw):
     return Key(*a, **kw)
 
 
-EFFECTS = ("gravity", "random_field")
 DIAGNOSTIC_FIELDS = ("void_ratio", "fabric", "fabric_anisotropy", "mean_rotation",
                      "coordination_number", "unbalanced_force")
 FIELDS = ("displacement", "eps_q", "eps_v", "stress", "p", "q") + DIAGNOSTIC_FIELDS
