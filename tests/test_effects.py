@@ -1,0 +1,63 @@
+"""Only the effects a scene names are simulated or computed (issue 7, first part)."""
+from __future__ import annotations
+
+import numpy as np
+import xarray as xr
+
+from coupled.dem.engine import RVE
+from coupled.run import run_scene
+from coupled.scene import scene_from_text
+
+LE = """
+[specimen]
+elements = [2, 2, 4]
+[material]
+kind = "linear_elastic"
+E = 5e7
+nu = 0.3
+[loading]
+axial_strain = 0.001
+steps = 1
+[effects]
+gravity = {gravity}
+gravity_density = 2000.0
+[outputs]
+fields = ["stress"]
+vtk = false
+figures = false
+"""
+
+
+def _szz_by_height(tmp_path, gravity):
+    out = tmp_path / f"g{gravity}"
+    run_scene(scene_from_text(LE.format(gravity=str(gravity).lower())), out, log=lambda m: None)
+    with xr.open_dataset(out / "results.nc", engine="h5netcdf") as ds:
+        s = ds.field_stress.values[-1]
+        z = ds.node_xyz.values[-1]
+    from coupled.run import build_specimen
+    sc = scene_from_text(LE.format(gravity="false"))
+    spec = build_specimen(sc)
+    zc = z[spec.conn].mean(axis=1)          # element centroids
+    szz = s[:, 2, 2].reshape(-1, 8).mean(axis=1)
+    return zc[:, 2], szz
+
+
+def test_gravity_only_when_asked_and_it_adds_the_weight_gradient(tmp_path):
+    z0, s0 = _szz_by_height(tmp_path, False)
+    z1, s1 = _szz_by_height(tmp_path, True)
+    slope0 = np.polyfit(z0, s0, 1)[0]
+    slope1 = np.polyfit(z1, s1, 1)[0]
+    # without gravity no vertical gradient beyond the platens' end effects; with it,
+    # dσ_zz/dz = ρ g (tension positive: compression grows downwards)
+    assert abs(slope1 - slope0 - 2000.0 * 9.81) < 0.1 * 2000.0 * 9.81, (slope0, slope1)
+
+
+def test_rve_runs_only_the_engines_of_its_physics(dense100):
+    rve = RVE(dense100.path)
+    assert rve.engine_names() == ["ForceResetter", "InsertionSortCollider", "InteractionLoop",
+                                  "NewtonIntegrator"]
+    rve.solve(np.diag([0, 0, -1e-3]))
+    assert rve.engine_names()[-1] == "NewtonIntegrator" and len(rve.engine_names()) == 4
+    assert rve.diagnostics(()) == {}                       # nothing unless asked
+    assert set(rve.diagnostics(("void_ratio",))) == {"void_ratio"}
+    rve.close()
