@@ -378,6 +378,8 @@ class Solver:
                 # as a run without the approximate model would (same start, same budget)
                 return self._attempt(dw, p_end, step, substep, frac)
             if not np.isfinite(rf) or rf > o.divergence:
+                if verify is not None and verify(H) is not None:
+                    return self._attempt(dw, p_end, step, substep, frac)  # approximate model
                 raise NotConverged(fh, "diverged")
             if k == o.max_iter:
                 break
@@ -389,6 +391,9 @@ class Solver:
             du[asm.free_dofs] += delta
             nu = np.linalg.norm(du)
             rd = float(np.linalg.norm(delta) / nu) if nu > 0 else 0.0
+        # an approximate model that did not converge gives way to the exact one before a cut
+        if verify is not None and verify(H) is not None:
+            return self._attempt(dw, p_end, step, substep, frac)
         raise NotConverged(fh)
 
     def _commit(self, tr: _Trial, step, substep, frac, cuts, t0) -> StepRecord:
