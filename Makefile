@@ -39,6 +39,7 @@ $(STAMP): pyproject.toml | $(PY)
 bench: $(STAMP)
 	$(PY) studies/bench_rve.py
 	$(PY) studies/bench_fem.py
+	$(PY) studies/bench_coupled.py --steps 10
 
 clean-venv:
 	rm -rf $(VENV)
