@@ -49,6 +49,11 @@ class WarmStartPool:
         self._predicted = np.zeros(pool.n_points, bool)
         self.predictions = 0        # predictor evaluations (trial rounds answered by it)
         self.verifications = 0
+        self.rejections = 0         # verifications after which the step needed more DEM
+        self._after_verify = None   # DEM trials since the verification of this step
+        self._streak = 0            # consecutive rejected steps
+        self._pure_steps = 0        # back-off: steps left to run as pure DEM
+        self.backoff = (2, 4)       # after 2 rejected steps in a row, 4 steps without predictor
 
     def __getattr__(self, name):    # stress, tangent, diagnostics, timing, close, ...
         return getattr(self.pool, name)
@@ -58,7 +63,11 @@ class WarmStartPool:
         return self.pool.n_points
 
     def trial(self, grad_du: np.ndarray) -> Response:
+        if self._pure_steps > 0:
+            self._exact = True      # backing off: this step is pure DEM
         if self._exact:
+            if self._after_verify is not None:
+                self._after_verify += 1
             return self.pool.trial(grad_du)
         s, d, trusted = self.predictor.predict(self.pool.stress, self.pool.tangent, grad_du)
         s, d = np.array(s, float), np.array(d, float)
@@ -79,16 +88,28 @@ class WarmStartPool:
             return None
         self.verifications += 1
         self._exact = True
+        self._after_verify = -1     # the verifying round itself is not a rejection
         log = self.pool.on_round
         if log is not None and hasattr(log, "used_predictor"):
             log.used_predictor[:] = self._predicted
         return self.pool.trial(grad_du)
 
     def commit(self) -> None:
+        """Commit; a predictor whose verifications keep failing is set aside for a while
+        (a warm start that does not pay must not keep costing)."""
         self.pool.commit()
+        if self._pure_steps > 0:
+            self._pure_steps -= 1
+        elif self._after_verify is not None:
+            rejected = self._after_verify > 0
+            self.rejections += rejected
+            self._streak = self._streak + 1 if rejected else 0
+            if self._streak >= self.backoff[0]:
+                self._pure_steps, self._streak = self.backoff[1], 0
         self._exact = False
+        self._after_verify = None
         self._predicted[:] = False
 
     def stats(self) -> dict:
         return {**self.pool.stats(), "predictions": self.predictions,
-                "verifications": self.verifications}
+                "verifications": self.verifications, "rejections": self.rejections}

@@ -259,6 +259,8 @@ def test_warm_start_commits_only_dem_states(reference, tmp_path, predictor):
     s = run_scene(sc, tmp_path / "run", packing_provider(log=lambda m: None),
                   log=lambda m: None, predictor=pred)
     assert s["completed"] and s["predictor"]["verifications"] >= 1
+    if predictor == "wrong":  # rejected twice in a row: the third step runs without it
+        assert s["predictor"]["rejections"] == s["predictor"]["verifications"] == 2
     rec = read_records(tmp_path / "run" / "rve_log.h5")
     r, ref = results(tmp_path / "run"), results(reference)
     # every committed state is a DEM solve in the log, equal to what the run committed
