@@ -54,11 +54,11 @@ def build_bc(scene: Scene, spec):
                      density=fx.gravity_density if fx.gravity else None)
 
 
-def element_layers(spec, n_layers: int) -> np.ndarray:
-    """z layer index (0 = bottom) of every element, from its centroid."""
-    zc = spec.nodes[spec.conn[:, :8], 2].mean(axis=1)
-    z0, h = spec.nodes[:, 2].min(), spec.height
-    return np.clip(((zc - z0) / h * n_layers).astype(int), 0, n_layers - 1)
+def element_layers(spec, n_layers: int, axis: int = 2) -> np.ndarray:
+    """Layer index along ``axis`` (0 = lowest) of every element, from its centroid."""
+    c = spec.nodes[spec.conn[:, :8], axis].mean(axis=1)
+    lo, hi = spec.nodes[:, axis].min(), spec.nodes[:, axis].max()
+    return np.clip(((c - lo) / (hi - lo) * n_layers).astype(int), 0, n_layers - 1)
 
 
 def plan_packings(scene: Scene, spec, n_qp: int = 8) -> tuple[list[PackingRequest], np.ndarray]:
@@ -71,6 +71,9 @@ def plan_packings(scene: Scene, spec, n_qp: int = 8) -> tuple[list[PackingReques
     r, n = scene.rve, spec.n_elements * n_qp
     layers = np.repeat(element_layers(spec, scene.specimen.elements[2]), n_qp)
     weak = np.isin(layers, scene.weak_zone.rows)
+    if scene.weak_zone.x_columns:  # a row of elements along y, as the paper's Fig. 5
+        cols = np.repeat(element_layers(spec, scene.specimen.elements[0], axis=0), n_qp)
+        weak &= np.isin(cols, scene.weak_zone.x_columns)
     requests, index = [], np.zeros(n, int)
     if scene.effects.random_field:
         rng = np.random.default_rng([scene.scene.seed, 17])

@@ -92,6 +92,8 @@ SECTIONS: dict[str, list[Key]] = {
     "weak_zone": [
         _k("rows", "ints", [], "element layers (z index, 0 = bottom) made weak; [] = none; "
            "the paper: the one row at mid-height"),
+        _k("x_columns", "ints", [], "cube: element columns along x (0 = x=0 side) of the weak "
+           "rows; [] = the whole layer. The paper: one column, a row spanning y = 0 to ly"),
         _k("void_ratio", "float", 0.707, "e0 of the weak packings", lo=0.35, hi=1.2),
     ],
     "loading": [
@@ -310,6 +312,13 @@ def _cross_checks(d):
     bad = [z for z in d["weak_zone"]["rows"] if not 0 <= z < nz]
     if bad:
         _fail("weak_zone", "rows", f"must be element layers in [0, {nz - 1}], got {bad}")
+    if d["weak_zone"]["x_columns"]:
+        if sp["shape"] != "cube":
+            _fail("weak_zone", "x_columns", "applies to the cube only")
+        nx = sp["elements"][0]
+        bad = [i for i in d["weak_zone"]["x_columns"] if not 0 <= i < nx]
+        if bad:
+            _fail("weak_zone", "x_columns", f"must be element columns in [0, {nx - 1}], got {bad}")
     if d["effects"]["random_field"] and r["realizations"] < 2:
         _fail("rve", "realizations", "must be >= 2 when effects.random_field = true")
     if d["parallel"]["transport"] == "serialized" and d["parallel"]["backend"] == "serial":

@@ -65,3 +65,21 @@ def test_default_scene_file_is_valid():
     from coupled.scene import load_scene
     sc = load_scene(Path(__file__).parents[1] / "studies" / "scenes" / "default.toml")
     assert sc.loading.test == "ctc" and sc.material.kind == "dem"
+
+
+@pytest.mark.parametrize("variant", ["paper", "small"])
+def test_study_scenes_are_valid_and_differ_only_in_numbers(variant):
+    from pathlib import Path
+    from coupled.scene import load_scene
+    folder = Path(__file__).parents[1] / "studies" / "scenes"
+    names = sorted(p.name for p in (folder / variant).glob("*.toml"))
+    assert len(names) == 8
+    for name in names:
+        a = load_scene(folder / variant / name)
+        b = load_scene(folder / ("small" if variant == "paper" else "paper") / name)
+        assert a.loading.test == b.loading.test and a.specimen.shape == b.specimen.shape
+        assert bool(a.weak_zone.rows) == bool(b.weak_zone.rows)
+    if variant == "paper":
+        from coupled.run import build_specimen
+        for name in ("cube_ctc.toml", "cylinder_ctc.toml"):
+            assert build_specimen(load_scene(folder / variant / name)).n_elements == 1024
