@@ -20,7 +20,7 @@ from typing import Callable
 
 import numpy as np
 
-from .fem import (FEMError, LinearElastic, Solver, SolverOptions, axial_loading, cube_mesh,
+from .fem import (LinearElastic, Solver, SolverOptions, axial_loading, cube_mesh,
                   cylinder_mesh, platen_bc)
 from .outputs import RunOutputs
 from .pool import Assignment, RVEOptions, RVEPool, make_backend, state_file

@@ -83,7 +83,7 @@ def compare(pure_dir, surr_dir, out) -> dict:
             ("wall seconds of the load steps", f"{wall[0]:.1f}", f"{wall[1]:.1f}"),
             ("committed (sub)steps", sp["committed_substeps"], ss_["committed_substeps"]),
             ("peak σ_a (kPa)", f"{sp['peak_axial_stress'] / 1e3:.2f}", f"{ss_['peak_axial_stress'] / 1e3:.2f}")]
-    md = [f"# Surrogate-assisted run against the pure coupled run", "",
+    md = ["# Surrogate-assisted run against the pure coupled run", "",
           f"pure: `{pure['dir']}`  surrogate-assisted: `{surr['dir']}`", "", f"**{verdict}**", "",
           "| | pure | surrogate-assisted |", "|---|---|---|"]
     md += [f"| {r[0]} | {r[1]} | {r[2]} |" for r in rows]

@@ -6,7 +6,6 @@ extension, and ε_v against ε_a; compression positive, kPa and %).
 from __future__ import annotations
 
 import json
-import sys
 import time
 from pathlib import Path
 

@@ -16,16 +16,13 @@ import os
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, field, asdict
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import scipy.linalg
 
-from .homogenization import (
-    ContactSet, coordination_number, fabric_anisotropy, fabric_tensor, mean_rotation,
-    symmetric, void_ratio,
-)
+from .homogenization import ContactSet, fabric_anisotropy, mean_rotation, symmetric, void_ratio
 
 # --------------------------------------------------------------------------- YADE import
 
@@ -77,12 +74,6 @@ def _yade():
         ns.Matrix3, ns.Vector3 = Matrix3, Vector3
         _Y = ns
     return _Y
-
-
-def yade_version() -> str:
-    y = _yade()
-    import yade.config as cfg
-    return getattr(cfg, "version", "unknown") or "unknown"
 
 
 # --------------------------------------------------------------------------- parameters

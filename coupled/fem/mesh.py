@@ -24,7 +24,7 @@ from skfem import ElementHex2, ElementHexS2, MeshHex1, MeshHex2
 from skfem.assembly import Dofs
 from skfem.refdom import RefHex
 
-from .element import HexS2Rule, facet_local_nodes, facet_normals, quad8_shape, volume_geometry
+from .element import HexS2Rule, facet_local_nodes, facet_normals, volume_geometry
 
 _REF_NODES = (2 * ElementHexS2.doflocs).astype(int)  # (20, 3) fine-grid offsets of local nodes
 _EDGES = np.array(RefHex.edges)                       # (12, 2) local vertex pairs
