@@ -56,3 +56,23 @@ class Constitutive(Protocol):
     def trial(self, grad_du: np.ndarray) -> Response: ...
 
     def commit(self) -> None: ...
+
+
+class CommittedState:
+    """The read side of the protocol for models that keep their committed state in
+    ``self._stress`` (n, 3, 3) and ``self._tangent`` (n, 3, 3, 3, 3)."""
+
+    _stress: np.ndarray
+    _tangent: np.ndarray
+
+    @property
+    def n_points(self) -> int:
+        return self._stress.shape[0]
+
+    @property
+    def stress(self) -> np.ndarray:
+        return self._stress
+
+    @property
+    def tangent(self) -> np.ndarray:
+        return self._tangent

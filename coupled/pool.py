@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .constitutive import Response
+from .constitutive import CommittedState, Response
 
 # ============================================================================ worker side
 
@@ -436,7 +436,7 @@ class Timing:
         return max(0.0, self.wall - self.worker_wall)
 
 
-class RVEPool:
+class RVEPool(CommittedState):
     """The DEM constitutive response of all Gauss points (implements ``Constitutive``)."""
 
     def __init__(self, assignments: list[Assignment], options: RVEOptions, backend,
@@ -472,19 +472,7 @@ class RVEPool:
             self._tangent = np.array([first[g][2] for g in range(n)])
             self.diagnostics = _stack_diagnostics([first[g][7] for g in range(n)])
 
-    # -- constitutive interface
-    @property
-    def n_points(self) -> int:
-        return len(self.assignments)
-
-    @property
-    def stress(self) -> np.ndarray:
-        return self._stress
-
-    @property
-    def tangent(self) -> np.ndarray:
-        return self._tangent
-
+    # -- constitutive interface (n_points, stress, tangent from CommittedState)
     def trial(self, grad_du: np.ndarray, points=None) -> Response:
         """Every point's response to its ∇Δu; with ``points`` only those are solved (the
         others answer with their committed state; a commit needs a trial of all points)."""

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from coupled.constitutive import Response
+from coupled.constitutive import CommittedState, Response
 
 I3 = np.eye(3)
 _EPS = np.array([[[0, 0, 0], [0, 0, 1], [0, -1, 0]], [[0, 0, -1], [0, 0, 0], [1, 0, 0]],
@@ -49,7 +49,7 @@ def _axial(A: np.ndarray) -> np.ndarray:
     return -0.5 * np.einsum("ijk,...ij->...k", _EPS, A)
 
 
-class IncrementalMaterial:
+class IncrementalMaterial(CommittedState):
     """Shared objective incremental update; subclasses give Δσ(ε) and dΔσ/dε.
 
     Subclasses implement ``_increment(eps) -> (dsig (n,3,3), C (n,3,3,3,3))`` where eps is
@@ -64,19 +64,7 @@ class IncrementalMaterial:
         self._tangent = self._evaluate(np.zeros((self._n, 3, 3)))[1]
         self._pending = None
 
-    # ---- protocol ------------------------------------------------------------------------
-    @property
-    def n_points(self) -> int:
-        return self._n
-
-    @property
-    def stress(self) -> np.ndarray:
-        return self._stress
-
-    @property
-    def tangent(self) -> np.ndarray:
-        return self._tangent
-
+    # ---- protocol (n_points, stress, tangent from CommittedState) ------------------------
     def trial(self, grad_du: np.ndarray) -> Response:
         H = np.asarray(grad_du, float)
         if H.shape != (self._n, 3, 3):
