@@ -22,17 +22,13 @@ def _mpl():
     return plt
 
 
-def stress_strain_figure(ds, path: Path, title: str = "", reference=None):
+def stress_strain_figure(ds, path: Path, title: str = ""):
     """σ_a (nominal) and ε_v of the specimen against ε_a, compression positive."""
     plt = _mpl()
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
     ea = 100 * np.asarray(ds.axial_strain)
     a1.plot(ea, np.asarray(ds.axial_stress) / 1e3, "-", lw=1.5, label="FEM×DEM (nominal)")
     a2.plot(ea, 100 * np.asarray(ds.volumetric_strain), "-", lw=1.5, label="FEM×DEM specimen")
-    if reference is not None:
-        rea, rsa, rev, rlabel = reference
-        a1.plot(100 * rea, rsa / 1e3, "o", mfc="none", ms=3, label=rlabel)
-        a2.plot(100 * rea, 100 * rev, "o", mfc="none", ms=3, label=rlabel)
     a1.set_xlabel("axial strain ε_a (%)")
     a1.set_ylabel("nominal axial stress σ_a (kPa)")
     a2.set_xlabel("axial strain ε_a (%)")

@@ -15,9 +15,8 @@ import numpy as np
 
 from data_schema import RecordWriter
 
-# diagnostics the schema stores for a solve (the pool may compute others for outputs only)
-_LOGGED = ("void_ratio", "fabric", "fabric_anisotropy", "mean_rotation",
-           "coordination_number", "unbalanced_force")
+from .scene import DIAGNOSTIC_FIELDS
+
 
 
 class SolveLog:
@@ -30,7 +29,7 @@ class SolveLog:
     def __init__(self, path: Path, run_id: str, rve_ids: list[str], diagnostics=(),
                  attrs: dict | None = None, mode: str = "a", truncate_to: int | None = None,
                  path_ids=None, with_before: bool = False):
-        self.diagnostics = tuple(d for d in diagnostics if d in _LOGGED)
+        self.diagnostics = tuple(d for d in diagnostics if d in DIAGNOSTIC_FIELDS)
         self.before = tuple(d for d in ("void_ratio", "fabric")
                             if with_before and d in self.diagnostics)
         # the committed tangent a solve starts from: a predictor's state variable (schema 1.1)

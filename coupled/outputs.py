@@ -94,9 +94,7 @@ class RunOutputs:
 
     def step(self, rec, solver, model, final=False):
         self._append(rec, solver, model)
-        whole = rec.fraction >= 1 - 1e-12 or abs(
-            sum(r.fraction for r in solver.records if r.step == rec.step) - 1) < 1e-9
-        if whole and (rec.step % self.every == 0 or final):
+        if rec.completes_step and (rec.step % self.every == 0 or final):
             self._snapshot(rec.step, solver, model)
             self.write_results()
 

@@ -217,10 +217,9 @@ class Run:
             t1 = time.perf_counter()
             self._progress(rec, ld.steps, t_loop)
             self.outputs.step(rec, self.solver, self.model,
-                              final=rec.step == ld.steps and rec.fraction >= 1 - 1e-12)
-            whole = abs(sum(r.fraction for r in self.solver.records if r.step == rec.step) - 1) < 1e-9
+                              final=rec.step == ld.steps and rec.completes_step)
             k = sc.outputs.checkpoint_every
-            if whole and k and rec.step % k == 0 and rec.step < ld.steps:
+            if rec.completes_step and k and rec.step % k == 0 and rec.step < ld.steps:
                 self._checkpoint()
             self._start_step()
             t_out += time.perf_counter() - t1

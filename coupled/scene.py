@@ -13,6 +13,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from .dem.engine import DIAGNOSTICS
+
 
 
 class SceneError(ValueError):
@@ -36,8 +38,7 @@ def _k(*a, **kw):
     return Key(*a, **kw)
 
 
-DIAGNOSTIC_FIELDS = ("void_ratio", "fabric", "fabric_anisotropy", "mean_rotation",
-                     "coordination_number", "unbalanced_force")
+DIAGNOSTIC_FIELDS = tuple(d for d in DIAGNOSTICS if d != "contacts")  # the stored ones
 FIELDS = ("displacement", "eps_q", "eps_v", "stress", "p", "q") + DIAGNOSTIC_FIELDS
 
 SECTIONS: dict[str, list[Key]] = {

@@ -21,7 +21,8 @@ import numpy as np
 
 from coupled.log_hook import SolveLog
 from coupled.pool import Assignment, RVEOptions, RVEPool, make_backend, state_file
-from coupled.scene import SECTIONS as SCENE_SECTIONS, Key, SceneError, validate_table
+from coupled.scene import (DIAGNOSTIC_FIELDS, SECTIONS as SCENE_SECTIONS, Key, SceneError,
+                           validate_table)
 
 from .packing import prepare_packing, spec_from_section
 from .paths import PATH_KINDS, strain_path
@@ -41,8 +42,7 @@ DATASET_SECTIONS = {
         Key("checkpoint_every", "int", 5, "increments between resume checkpoints (0: never)",
             lo=0),
         Key("diagnostics", "strs", ["void_ratio", "fabric"], "diagnostics stored per record",
-            choices=("void_ratio", "fabric", "fabric_anisotropy", "mean_rotation",
-                     "coordination_number", "unbalanced_force")),
+            choices=DIAGNOSTIC_FIELDS),
     ],
     "rve": SCENE_SECTIONS["rve"],
     "parallel": SCENE_SECTIONS["parallel"],

@@ -175,6 +175,7 @@ class StepRecord:
     pressure: float                 # confining pressure, Pa
     seconds: float
     trials_total: int               # material evaluations including failed attempts
+    completes_step: bool = False    # the last sub-step of its load step
 
 
 @dataclass
@@ -452,6 +453,7 @@ class Solver:
             substep += 1
             if remaining <= 1e-12:
                 self.step_count = step
+                rec.completes_step = True
             yield rec
 
     def run_loading(self, increments: Iterable[Increment], on_failure: str = "raise",
