@@ -107,6 +107,16 @@ def _cmd_compare(args) -> int:
     return 0
 
 
+def _cmd_report(args) -> int:
+    from .report import report
+    r = report(args.runs, args.out, rve_ref=not args.no_rve_reference,
+               results_md=args.results_md, microstructure=not args.no_microstructure)
+    print(f"report: {r['report_html']} and {r['report_md']} ({len(r['figures'])} figures)")
+    if args.results_md:
+        print(f"updated the report block of {args.results_md}")
+    return 0
+
+
 def _add_packing_args(p):
     g = p.add_argument_group("packing")
     g.add_argument("--particles", type=int, default=300, help="particles in the RVE (>= 10)")
@@ -147,6 +157,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("surrogate")
     p.add_argument("--out", required=True)
     p.set_defaults(func=_cmd_compare)
+
+    p = sub.add_parser("report", help="section-4 report of coupled runs: curves against the "
+                       "pure RVE, fields, two Gauss points, force chains, band angles, the paper's numbers")
+    p.add_argument("runs", nargs="+", metavar="RUN_DIR", help="run folders of `femxdem run`")
+    p.add_argument("--out", required=True, help="report folder (report.md, report.html, figures/)")
+    p.add_argument("--no-rve-reference", action="store_true",
+                   help="skip the pure-RVE element tests (cached in OUT/rve_reference/)")
+    p.add_argument("--no-microstructure", action="store_true",
+                   help="skip the force chains and contact normals (no YADE)")
+    p.add_argument("--results-md", metavar="FILE",
+                   help="also put the report between <!-- report:begin/end --> in FILE")
+    p.set_defaults(func=_cmd_report)
 
     p = sub.add_parser("dataset", help="batch strain-path sampling on RVEs into an rve_solve file")
     p.add_argument("spec", help="dataset spec (TOML: [dataset], [rve], [parallel])")
