@@ -41,7 +41,7 @@ ROTATION_RATIO = 1.5       # "rotation concentrated in the bands": mean |θ| ins
 MARK_BEGIN, MARK_END = "<!-- report:begin -->", "<!-- report:end -->"
 
 # The paper's section-4 numbers: Guo & Zhao (2016), "3D multiscale modeling of strain
-# localization in granular media", Computers and Geotechnics 80, section 4 (text of
+# localization in granular media", Elsevier 2016, section 4 (text of
 # /work/shared/seed/000_f9433e785d794ce2.txt). value None: the text gives no number (only the
 # figure or a trend); "text" is what the paper says, "source" where.
 PAPER = {
@@ -193,7 +193,8 @@ def fit_band(xyz: np.ndarray, eps_q: np.ndarray, test: str, percentile: float = 
     direction: the lateral direction in the band's dip plane for CTC, x for PBC (y is the
     plane-strain direction), vertical for CTE (σ_a is the minor stress in extension, as the
     paper's Fig. 12 measures it). ``planarity`` = λ_min/λ_mid (0: a plane; 1: no plane).
-    ``diffuse``: max/median ε_q below ``diffuse_ratio`` (no band).
+    ``diffuse``: max/median ε_q below ``diffuse_ratio`` (no band). Fewer than 4 points above
+    the percentile define no plane: the angles are then NaN.
     """
     xyz, e = np.asarray(xyz, float), np.asarray(eps_q, float)
     thr = np.percentile(e, percentile)
@@ -218,8 +219,12 @@ def fit_band(xyz: np.ndarray, eps_q: np.ndarray, test: str, percentile: float = 
     to_minor = float(np.degrees(np.arcsin(np.clip(abs(n @ minor), 0, 1))))
     med = float(np.median(e))
     ratio = float(e.max() / med) if med > 0 else float("inf")
+    lam = np.clip(lam, 0.0, None)
+    planarity = float(lam[0] / lam[1]) if lam[1] > 0 else 1.0
+    if sel.sum() < 4:
+        dip = to_minor = planarity = float("nan")
     return {"normal": n, "centre": c, "dip": dip, "angle_to_minor": to_minor,
-            "minor_direction": minor, "planarity": float(lam[0] / lam[1]) if lam[1] > 0 else 1.0,
+            "minor_direction": minor, "planarity": planarity,
             "n_points": int(sel.sum()), "threshold": float(thr), "max_over_median": ratio,
             "diffuse": bool(ratio < diffuse_ratio)}
 
@@ -563,6 +568,13 @@ def _pct(v, nd=2):
     return "–" if v is None else f"{100 * v:.{nd}f} %"
 
 
+def _angle(band, key):
+    """An angle of the band fit for a table: '–' without a fit, '(…)' for a diffuse field."""
+    if band is None or not np.isfinite(band[key]):
+        return "–"
+    return f"({band[key]:.0f}°)" if band["diffuse"] else f"{band[key]:.0f}°"
+
+
 def _xyz(x):
     return f"({x[0]:.4f}, {x[1]:.4f}, {x[2]:.4f}) m"
 
@@ -790,13 +802,13 @@ def paper_table(reports) -> list[str]:
         if path == "cte" and _by_path(reports, path) is None and rw is not None:
             rows.append((f"{path.upper()} band angle to the minor stress direction (weak cube)",
                          P[k]["text"], P[k]["source"],
-                         ours(path, lambda r: f"{r.band['angle_to_minor']:.0f}° (dip "
-                              f"{r.band['dip']:.0f}°)", weak=True)))
+                         ours(path, lambda r: f"{_angle(r.band, 'angle_to_minor')} (dip "
+                              f"{_angle(r.band, 'dip')})", weak=True)))
             continue
         rows.append((f"{path.upper()} band angle to the minor stress direction",
                      P[k]["text"], P[k]["source"],
-                     ours(path, lambda r: (f"{r.band['angle_to_minor']:.0f}° (dip "
-                                          f"{r.band['dip']:.0f}°)" +
+                     ours(path, lambda r: (f"{_angle(r.band, 'angle_to_minor')} (dip "
+                                          f"{_angle(r.band, 'dip')})" +
                                           (", diffuse: no band" if r.band["diffuse"] else "")))))
     rows += [
         ("CTC ε_v at the inside / outside point, final", P["ctc_inside_eps_v"]["text"],
@@ -869,6 +881,9 @@ def findings(reports) -> list[str]:
         if rr.rotation is None:
             parts.append(f"{rr.run.label}: not stored")
             continue
+        if rr.band["diffuse"]:
+            parts.append(f"{rr.run.label}: no band (diffuse ε_q field), not applicable")
+            continue
         r = rr.rotation
         ok = r["ratio"] >= ROTATION_RATIO
         vals.append(ok)
@@ -908,16 +923,20 @@ def _run_section(rr: RunReport) -> list[str]:
                           f"{s['mean']:.4f}", f"{s['p80']:.4f}", f"{s['max']:.4f}",
                           f"{s['max_over_median']:.2f}", f"gp {s['max_gp']} {_xyz(s['max_at'])}")])
         n = b["normal"]
+        minor = {"ctc": "lateral, in the dip plane", "pbc": "x", "cte": "vertical"}[r.test]
+        if np.isfinite(b["dip"]):
+            fit = (f"plane normal ({n[0]:.2f}, {n[1]:.2f}, {n[2]:.2f}) through "
+                   f"{_xyz(b['centre'])}; **dip {b['dip']:.1f}° from the horizontal, "
+                   f"{b['angle_to_minor']:.1f}° to the minor principal stress direction** "
+                   f"({minor}); planarity λ_min/λ_mid = {b['planarity']:.2f}")
+        else:
+            fit = "too few points for a plane"
+        verdict = (f"**Verdict: diffuse, no band** (max/median ε_q {b['max_over_median']:.2f} "
+                   f"< {DIFFUSE_RATIO}; the fit above is then no band's)" if b["diffuse"] else
+                   f"Verdict: localized (max/median ε_q {b['max_over_median']:.2f} ≥ "
+                   f"{DIFFUSE_RATIO})")
         md += ["", f"Shear band: {b['n_points']} points above ε_q = {b['threshold']:.4f}; "
-               f"plane normal ({n[0]:.2f}, {n[1]:.2f}, {n[2]:.2f}) through "
-               f"{_xyz(b['centre'])}; **dip {b['dip']:.1f}° from the horizontal, "
-               f"{b['angle_to_minor']:.1f}° to the minor principal stress direction** "
-               f"({'lateral, in the dip plane' if r.test == 'ctc' else 'x' if r.test == 'pbc' else 'vertical'}); "
-               f"planarity λ_min/λ_mid = {b['planarity']:.2f}. "
-               + ("**Verdict: diffuse, no band** (max/median ε_q "
-                  f"{b['max_over_median']:.2f} < {DIFFUSE_RATIO})." if b["diffuse"] else
-                  f"Verdict: localized (max/median ε_q {b['max_over_median']:.2f} ≥ "
-                  f"{DIFFUSE_RATIO})."), ""]
+               f"{fit}. {verdict}.", ""]
         if rr.rotation:
             ro = rr.rotation
             md += [f"Mean particle rotation |θ| (eq. 16) at the last output step: "
@@ -1018,8 +1037,7 @@ def report(run_dirs, out, rve_ref: bool = True, results_md=None,
                       _kpa(rr.curve["final"]),
                       f"{rr.stats['max']:.3f}" if rr.stats else "–",
                       f"{rr.stats['max_over_median']:.2f}" if rr.stats else "–",
-                      f"{rr.band['dip']:.0f}°" if rr.band else "–",
-                      f"{rr.band['angle_to_minor']:.0f}°" if rr.band else "–",
+                      _angle(rr.band, "dip"), _angle(rr.band, "angle_to_minor"),
                       "yes" if rr.run.completed else "no") for rr in reports])
     md += [""]
     for rr in reports:
