@@ -38,7 +38,14 @@ class RVEOptions:
     min_steps: int = 2
     update: str = "restore"          # restore | incremental
     restore_ratio: float = 0.5       # incremental: restore when |δ| > ratio·max_points |∇Δu|
+    checkpoint_every: int = 1        # incremental: commits between in-memory RVE checkpoints
     diagnostics: tuple = ()
+
+    def __post_init__(self):
+        if self.update not in ("restore", "incremental"):
+            raise ValueError(f"rve.update must be 'restore' or 'incremental', got {self.update!r}")
+        if int(self.checkpoint_every) < 1:
+            raise ValueError(f"rve.checkpoint_every must be >= 1, got {self.checkpoint_every!r}")
 
 
 @dataclass(frozen=True)
@@ -65,8 +72,11 @@ class RVEHost:
     def __init__(self, worker: int = 0):
         self.worker = worker
         self.rves = {}        # gauss point -> RVE
-        self.applied = {}     # gauss point -> ∇Δu the RVE holds since its checkpoint
+        self.applied = {}     # gauss point -> ∇Δu the RVE holds since the start of the step
         self.last = {}        # gauss point -> the last trial's result
+        # since the last in-memory checkpoint: the increments of the committed steps (replayed
+        # after a restore) and those of the current step; commits since that checkpoint
+        self.replay, self.pending, self.since_checkpoint = {}, {}, 0
         self.options = RVEOptions()
         self.restores = 0
         self.scratch = None   # serialized transport: one scene reused for every call
@@ -83,18 +93,31 @@ class RVEHost:
         for a in assignments:
             rve = RVE(a.packing, steps_per_strain=options.steps_per_strain,
                       min_steps=options.min_steps, label=f"gp{a.gauss_point}")
-            rve.checkpoint()
             self.rves[a.gauss_point] = rve
-            self.applied[a.gauss_point] = None
+            self._checkpoint(a.gauss_point)
             s, t = rve.stress_and_tangent()
             out[a.gauss_point] = (s, t, rve.diagnostics(options.diagnostics))
         return out
+
+    def _checkpoint(self, gp) -> None:
+        self.rves[gp].checkpoint()
+        self.applied[gp], self.replay[gp], self.pending[gp] = None, [], []
+
+    def _restore(self, gp) -> int:
+        """Back to the start of the step: the checkpoint, then the committed increments since
+        it (the same operations as the first time); returns the DEM steps replayed."""
+        rve = self.rves[gp]
+        rve.restore()
+        self.restores += 1
+        return sum(rve.apply_increment(d) for d in self.replay[gp])
 
     def cmd_save(self, folder):
         for gp, rve in self.rves.items():
             if self.applied[gp] is not None:
                 raise RuntimeError("save() between a trial and its commit")
             rve.save(state_file(folder, gp))
+            self._checkpoint(gp)   # a resumed run starts from here too: same restores after
+        self.since_checkpoint = 0
         return {}
 
     def cmd_reload(self, folder):
@@ -102,9 +125,9 @@ class RVEHost:
         out = {}
         for gp, rve in self.rves.items():
             rve.load_file(state_file(folder, gp))
-            rve.checkpoint()
-            self.applied[gp] = None
+            self._checkpoint(gp)
             out[gp] = rve.stress_and_tangent()
+        self.since_checkpoint = 0
         return out
 
     def cmd_save_serialized(self, payload):
@@ -129,11 +152,13 @@ class RVEHost:
         """Solve every point's ∇Δu of the current step.
 
         The first trial of a step starts from the committed state, which is the RVE's current
-        state. Later trials either restart from the checkpoint (update = 'restore', the
-        authors' scheme) or, with update = 'incremental', apply only the correction from the
-        previous trial's state (no restore; the committed state then carries the iteration
+        state. Later trials either restart from the start of the step (update = 'restore',
+        the authors' scheme) or, with update = 'incremental', apply only the correction from
+        the previous trial's state (no restore; the committed state then carries the iteration
         path of its step), except after a step cut (the increment shrank: a correction would
-        unload the packing), which restores.
+        unload the packing), which restores. Incremental runs keep an in-memory checkpoint
+        only every ``checkpoint_every`` commits (each costs as much as ~80 DEM steps); a
+        restore replays the committed increments since it.
         """
         increments, scale = payload
         out = {}
@@ -142,17 +167,21 @@ class RVEHost:
             if prev is not None and np.array_equal(g, prev):
                 out[gp] = self.last[gp]          # the same trial again: nothing to do
                 continue
+            replayed, t0 = 0, time.perf_counter()
             if prev is None:
-                res = rve.solve(g)
+                applied = g
             elif self.options.update == "incremental" and \
                     np.abs(g - prev).max() <= self.options.restore_ratio * scale:
-                res = rve.solve(correction(g, prev))
+                applied = correction(g, prev)
             else:
-                rve.restore()
-                self.restores += 1
-                res = rve.solve(g)
+                replayed = self._restore(gp)
+                self.pending[gp] = []
+                applied = g
+            res = rve.solve(applied)
+            self.pending[gp].append(applied)
             self.applied[gp] = g.copy()
-            self.last[gp] = (res.stress, res.tangent, res.dem_steps, res.seconds,
+            self.last[gp] = (res.stress, res.tangent, res.dem_steps + replayed,
+                             time.perf_counter() - t0,
                              res.step_seconds, self.worker)
             out[gp] = self.last[gp]
         return out
@@ -160,12 +189,19 @@ class RVEHost:
     def cmd_commit(self, diagnose):
         """The last trials become the committed states; return the diagnostics asked for
         (at every point, or only at the points listed in ``diagnose``)."""
+        self.since_checkpoint += 1
+        due = self.options.update == "restore" or self.since_checkpoint >= self.options.checkpoint_every
         out = {}
         for gp, rve in self.rves.items():
-            rve.checkpoint()
-            self.applied[gp] = None
+            if due:
+                self._checkpoint(gp)
+            else:
+                self.replay[gp].extend(self.pending[gp])
+                self.applied[gp], self.pending[gp] = None, []
             if diagnose is None or gp in diagnose:
                 out[gp] = rve.diagnostics(self.options.diagnostics)
+        if due:
+            self.since_checkpoint = 0
         return out
 
     def cmd_stats(self, _):

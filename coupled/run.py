@@ -161,7 +161,8 @@ class Run:
         assignments = [Assignment(g, paths[g], rve_ids[g]) for g in range(n)]
         r = sc.rve
         options = RVEOptions(steps_per_strain=r.steps_per_strain, min_steps=r.min_steps,
-                             update=r.update, diagnostics=sc.diagnostics)
+                             update=r.update, checkpoint_every=r.checkpoint_every,
+                             diagnostics=sc.diagnostics)
         par = sc.parallel
         backend = make_backend(par.backend, par.workers)
         pids = f" (pids {' '.join(map(str, backend.pids))})" if hasattr(backend, "pids") else ""

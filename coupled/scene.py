@@ -89,6 +89,9 @@ SECTIONS: dict[str, list[Key]] = {
            "'incremental' applies only the correction from the previous trial's state "
            "(cheaper, but the committed state carries the iteration path: measured softer, "
            "see docs/results.md)", choices=("restore", "incremental")),
+        _k("checkpoint_every", "int", 1, "update = 'incremental': commits between the RVEs' "
+           "in-memory checkpoints (a checkpoint costs ~80 DEM steps; a restore after a cut "
+           "step replays the committed increments since the last one)", lo=1, hi=1000),
     ],
     "weak_zone": [
         _k("rows", "ints", [], "element layers (z index, 0 = bottom) made weak; [] = none; "

@@ -4,7 +4,9 @@
 
 Runs the scene's first ``--steps`` load steps (same increment size as the full scene) with
   1. resident RVEs, update = restore (the default: every Newton trial from the checkpoint),
-  2. resident RVEs, update = incremental (corrections from the previous trial's state),
+  2. resident RVEs, update = incremental (corrections from the previous trial's state), with
+     an in-memory RVE checkpoint every 10 commits (a restore replays the steps since),
+  2b. the same with a checkpoint at every commit,
   3. the reference transport: whole serialized scenes shipped to the workers on every call,
      as the authors' FEMxDEM code does (update = restore by construction),
 one after the other in this process, and prints wall seconds per load step, the ratio to the
@@ -15,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 import time
 from pathlib import Path
@@ -28,7 +31,10 @@ from studies.cli import packing_provider
 
 VARIANTS = [
     ("resident, restore", {"rve.update": "restore", "parallel.transport": "resident"}),
-    ("resident, incremental", {"rve.update": "incremental", "parallel.transport": "resident"}),
+    ("resident, incremental", {"rve.update": "incremental", "parallel.transport": "resident",
+                               "rve.checkpoint_every": 10}),
+    ("resident, incremental, checkpoint every commit",
+     {"rve.update": "incremental", "parallel.transport": "resident", "rve.checkpoint_every": 1}),
     ("serialized (authors)", {"rve.update": "restore", "parallel.transport": "serialized"}),
 ]
 
@@ -39,6 +45,9 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=10, help="load steps to run (0: all)")
     ap.add_argument("--out", default="runs/bench_coupled")
     ap.add_argument("--json", help="write the table as JSON here too")
+    ap.add_argument("--only", type=int, nargs="+", metavar="K",
+                    help="run only these variants (1-based, in the order above; the first one "
+                         "run is the reference of the last column, the last the ratio's base)")
     a = ap.parse_args(argv)
     base = load_scene(a.scene)
     steps = a.steps or base.loading.steps
@@ -47,9 +56,10 @@ def main(argv=None):
               "outputs.vtk": False, "outputs.checkpoint_every": 0}
     rows, curves = [], {}
     provide = packing_provider(log=lambda m: None)
-    for name, over in VARIANTS:
+    variants = [VARIANTS[k - 1] for k in a.only] if a.only else VARIANTS
+    for name, over in variants:
         sc = load_scene(a.scene, {**common, **over})
-        out = Path(a.out) / name.split()[0].strip(",") / over["rve.update"]
+        out = Path(a.out) / re.sub(r"[^a-z0-9]+", "-", name.lower()).strip("-")
         print(f"== {name}: {steps} steps to eps_a = {100 * strain:.2f} %", flush=True)
         t0 = time.perf_counter()
         s = run_scene(sc, out, provide, log=lambda m: print("  " + m, flush=True)
@@ -64,7 +74,7 @@ def main(argv=None):
                          newton=float(np.mean(s["newton_iterations"])), transport=tb["transport"],
                          worker=tb["dem"], stepping=tb["dem_stepping"], completed=s["completed"],
                          wall=time.perf_counter() - t0))
-    ref_e, ref_s = curves[VARIANTS[0][0]]
+    ref_e, ref_s = curves[variants[0][0]]
     peak = np.max(ref_s)
     for r in rows:
         e, sa = curves[r["variant"]]

@@ -168,52 +168,18 @@ def test_bad_scene_is_refused_before_any_dem(tmp_path):
     assert not (tmp_path / "o" / "rve_log.h5").exists()
 
 
-def test_single_element_follows_the_pure_rve_test(dense300, tmp_path):
+def test_single_element_follows_the_pure_rve_test(tmp_path):
     """One element, smooth platens, all RVEs the same packing: a homogeneous CTC whose
-    Gauss points must follow the pure-DEM drained CTC of that packing (Fig. 6 open circles).
-    Measured: mean |Δq| 3.8 % of the peak over 1 % strain (the 2 % of the issue is below the
-    noise of a 300-particle RVE; see docs/results.md)."""
-    from coupled.dem.element_tests import ElementTest, run_element_test
-    from coupled.dem.engine import RVE
-    from coupled.run import run_scene
-    from coupled.scene import scene_from_text
-    from studies.cli import packing_provider
-    sc = scene_from_text("""
-[specimen]
-size = [0.05, 0.05, 0.05]
-elements = [1, 1, 1]
-[rve]
-particles = 300
-void_ratio = 0.528
-seed = 1
-update = "restore"
-[loading]
-platens = "smooth"
-axial_strain = 0.01
-steps = 10
-[parallel]
-backend = "serial"
-[outputs]
-fields = ["stress"]
-track = [0, 1, 2, 3, 4, 5, 6, 7]
-vtk = false
-figures = false
-log = false
-checkpoint_every = 0
-""")
-    run_scene(sc, tmp_path / "run", packing_provider(log=lambda m: None), log=lambda m: None)
-    r = results(tmp_path / "run")
-    rve = RVE(dense300.path)
-    h = run_element_test(rve, ElementTest(path="ctc", axial_strain=0.01))
-    rve.close()
-    ea = r["axial_strain"]
-    # the 8 Gauss points see nearly the same ∇Δu, and their RVEs diverge as DEM does: average
-    q_fem = r["gp_q"].mean(axis=1)
-    q_rve = np.interp(ea, h["axial_strain"], h["q"])
-    peak = h["q"].max()
-    print("mean |dq|/peak", np.abs(q_fem - q_rve).mean() / peak, "peaks", q_fem.max(), peak)
-    assert np.abs(q_fem - q_rve).mean() < 0.06 * peak
-    assert abs(q_fem.max() - peak) < 0.12 * peak
+    Gauss points must follow the pure-DEM drained CTC of that packing (Fig. 6 open circles),
+    both at 3e5 DEM steps per unit strain (at the authors' 1e5 both are rate-dependent and the
+    coupled peak is 3.4 % low; studies/single_element.py, docs/results.md). Measured: peak q
+    within 0.6 %, mean |Δq| 2.5 % of the peak over 1 % strain (the fluctuation of a
+    300-particle RVE; 2.1 % at 1e6 steps per unit strain)."""
+    from studies.single_element import compare
+    r = compare(spe=3e5, steps=10, strain=0.01, update="restore", work=tmp_path / "run")
+    print(r)
+    assert r["peak_diff"] < 0.02
+    assert r["mean"] < 0.03
 
 
 def test_killed_worker_is_restarted_and_nothing_is_lost(reference, tmp_path):
@@ -298,3 +264,30 @@ def test_untrusted_predictor_falls_back_to_pure_dem(reference, tmp_path):
                   predictor=UnsurePredictor())
     assert s["completed"] and s["predictor"]["verifications"] == 0
     assert_same_numbers(results(tmp_path / "run"), results(reference))
+
+
+def test_sparse_rve_checkpoints_replay_to_the_same_state(dense300):
+    """update = incremental with an in-memory checkpoint only every 10 commits: a step cut
+    restores the older checkpoint and replays the committed increments since, landing where a
+    checkpoint at every commit would have restored (to round-off: replayed DEM steps)."""
+    from coupled.pool import Assignment, RVEHost, RVEOptions
+    g = np.zeros((3, 3))
+    g[2, 2], g[0, 0], g[1, 1] = -0.002, 0.0007, 0.0007
+    g2 = g.copy()
+    g2[0, 0] = 0.0009
+    out = {}
+    for k in (1, 10):
+        h = RVEHost(0)
+        h.cmd_load((RVEOptions(update="incremental", checkpoint_every=k),
+                    [Assignment(0, str(dense300.path), "dense300")]))
+        for _ in range(3):
+            h.cmd_trial(({0: g}, 0.002))
+            h.cmd_trial(({0: g2}, 0.002))
+            h.cmd_commit(set())
+        h.cmd_trial(({0: g}, 0.002))
+        cut = h.cmd_trial(({0: 0.5 * g}, 0.001))[0]   # shrunk: back to the start of the step
+        out[k] = (cut[0], cut[2], h.restores)
+        h.cmd_close(None)
+    assert out[1][2] == out[10][2] == 1
+    np.testing.assert_allclose(out[10][0], out[1][0], rtol=0, atol=1e-9 * np.abs(out[1][0]).max())
+    assert out[10][1] > out[1][1]          # the replayed steps are counted as DEM work
