@@ -47,8 +47,19 @@ def completed(run_dir: Path) -> bool:
         return False
 
 
+def _rel(p) -> str:
+    """A path as the report shows it: relative to the repository when inside it."""
+    p = Path(p)
+    try:
+        return str(p.resolve().relative_to(ROOT)) if p.is_absolute() or p.exists() else str(p)
+    except ValueError:
+        return str(p)
+
+
 def femxdem(*args, launcher: str = "") -> list[str]:
-    return [*shlex.split(launcher), sys.executable, "-m", "studies.cli", *map(str, args)]
+    """``femxdem`` in a fresh process (run from the repository, paths relative to it)."""
+    return [*shlex.split(launcher), sys.executable, "-m", "studies.cli",
+            *(_rel(a) if isinstance(a, Path) else str(a) for a in args)]
 
 
 def run_all(scale: str, runs_root: Path, only=None, launcher: str = "", log=print) -> list[str]:
