@@ -286,13 +286,22 @@ def point_histories(run: RunData, gp: int) -> dict:
 
 # --------------------------------------------------------------------------- RVE reference
 
-def _reference_key(run: RunData, strain: float) -> dict:
+def _packing_spec(scene):
+    """The PackingSpec of the scene's uniform [rve] packing, as the run's packing provider
+    builds it (with the scene's [effects] where spec_from_section takes them)."""
+    import inspect
     from rve_sampling.packing import spec_from_section
-    r = run.scene.rve
-    spec = spec_from_section(r, r.void_ratio, r.seed)
+    r = scene.rve
+    if "effects" in inspect.signature(spec_from_section).parameters:
+        return spec_from_section(r, r.void_ratio, r.seed, effects=scene.effects)
+    return spec_from_section(r, r.void_ratio, r.seed)
+
+
+def _reference_key(run: RunData, strain: float) -> dict:
+    spec = _packing_spec(run.scene)
     return {"path": run.test, "strain": round(float(strain), 6),
             "confining": float(run.scene.loading.confining),
-            "steps_per_strain": float(r.steps_per_strain),
+            "steps_per_strain": float(run.scene.rve.steps_per_strain),
             "spec": json.loads(json.dumps(asdict(spec), default=list))}
 
 
@@ -301,7 +310,6 @@ def rve_reference(runs: list[RunData], out: Path, log=print) -> list[dict]:
     to the runs' largest final |ε_a|; cached in ``out/rve_reference/<path>/``."""
     import xarray as xr
     from coupled.dem.element_tests import ElementTest
-    from rve_sampling.packing import spec_from_section
     from .rve_test import run_rve_test
     wanted: dict[str, tuple[dict, RunData]] = {}
     for run in runs:
@@ -327,8 +335,7 @@ def rve_reference(runs: list[RunData], out: Path, log=print) -> list[dict]:
             log(f"pure-RVE reference {key['path'].upper()} to |eps_a| = {key['strain']:.4g} "
                 f"({run.scene.rve.particles} particles) -> {folder}")
             shutil.rmtree(folder, ignore_errors=True)
-            r = run.scene.rve
-            spec = spec_from_section(r, r.void_ratio, r.seed)
+            spec = _packing_spec(run.scene)
             test = ElementTest(path=key["path"], axial_strain=min(key["strain"], 0.49),
                                confining=key["confining"], steps_per_strain=key["steps_per_strain"])
             run_rve_test(spec, test, folder, log=lambda m: None)
@@ -517,7 +524,7 @@ def microstructure_figure(run: RunData, snaps: dict, pts: dict, step: int, out: 
         ax.legend(fontsize=6, loc="lower left", bbox_to_anchor=(-0.15, -0.15))
     fig.suptitle(f"{run.label}: RVE states at step {step}", fontsize=10)
     fig.tight_layout()
-    fig.savefig(out, dpi=110)
+    fig.savefig(out, dpi=100)
     plt.close(fig)
 
 
@@ -683,6 +690,7 @@ class RunReport:
     micro: dict = field(default_factory=dict)   # which -> snapshot
     micro_step: int | None = None
     micro_note: str = ""
+    principal: tuple | None = None              # mean-stress principal values, minor direction
     figures: list = field(default_factory=list)  # (caption, relative path)
 
 
@@ -714,6 +722,10 @@ def analyse(run: RunData, out: Path, figdir: Path, microstructure: bool = True,
     rr.stats = eps_q_stats(e, xyz)
     rr.band = fit_band(xyz, e, run.test)
     rr.rotation = rotation_contrast(run)
+    if run.field("stress") is not None:
+        from coupled.invariants import symmetric
+        w, v = np.linalg.eigh(-symmetric(run.field("stress").mean(axis=0)))
+        rr.principal = (w, v[:, 0] * np.sign(v[np.argmax(np.abs(v[:, 0])), 0]))
     p = figdir / f"{s}_band.png"
     band_figure(run, xyz, e, rr.band, p)
     rr.figures.append((f"{run.label}: ε_q at the Gauss points of the last output step and "
@@ -831,13 +843,18 @@ def paper_table(reports) -> list[str]:
     return _md_table(("quantity", "paper", "source (Guo & Zhao 2016)", "this project (run)"), rows)
 
 
+def _missing(**runs) -> str:
+    return "no uniform " + " or ".join(k.upper() for k, v in runs.items() if v is None) + " cube"
+
+
 def findings(reports) -> list[str]:
+    """The paper's qualitative findings, each 'holds' / 'does not hold' / 'not run'."""
     out = []
-    ctc, pbc, cte = (_by_path(reports, p) for p in PATHS)
+    ctc, cte, pbc = (_by_path(reports, p) for p in PATHS)
     # 1. PBC peak above CTC, softening earlier
     if ctc is None or pbc is None:
         out.append("- **PBC peak above the CTC peak, softening earlier** (§4.1): not run "
-                   f"({'CTC' if ctc is None else 'PBC'} uniform cube missing).")
+                   f"({_missing(ctc=ctc, pbc=pbc)}).")
     else:
         a, b = pbc.curve, ctc.curve
         ok = a["peak"] > b["peak"] and a["peak_strain"] < b["peak_strain"]
@@ -849,8 +866,9 @@ def findings(reports) -> list[str]:
     # 2. CTE diffuse with the smallest maximum ε_q
     others = [r for r in (ctc, pbc) if r is not None and r.stats]
     if cte is None or not cte.stats or not others:
-        out.append("- **CTE fails diffusely, with the smallest maximum ε_q** (§4.2): not run "
-                   f"({'CTE' if cte is None else 'CTC and PBC'} uniform cube missing).")
+        why = _missing(cte=cte) if cte is None else (
+            "no ε_q field of the CTE run" if not cte.stats else _missing(ctc=None, pbc=None))
+        out.append(f"- **CTE fails diffusely, with the smallest maximum ε_q** (§4.2): not run ({why}).")
     else:
         ok = cte.band["diffuse"] and all(cte.stats["max"] < r.stats["max"] for r in others)
         cmp_ = ", ".join(f"{r.run.test.upper()} {r.stats['max']:.3f}" for r in others)
@@ -937,6 +955,11 @@ def _run_section(rr: RunReport) -> list[str]:
                    f"{DIFFUSE_RATIO})")
         md += ["", f"Shear band: {b['n_points']} points above ε_q = {b['threshold']:.4f}; "
                f"{fit}. {verdict}.", ""]
+        if rr.principal is not None:
+            w, v = rr.principal
+            md += [f"Principal stresses of the mean Gauss-point stress at that step: "
+                   f"{w[2] / 1e3:.0f} / {w[1] / 1e3:.0f} / {w[0] / 1e3:.0f} kPa (major / "
+                   f"intermediate / minor), minor direction ({v[0]:.2f}, {v[1]:.2f}, {v[2]:.2f}).", ""]
         if rr.rotation:
             ro = rr.rotation
             md += [f"Mean particle rotation |θ| (eq. 16) at the last output step: "
@@ -1010,6 +1033,7 @@ def report(run_dirs, out, rve_ref: bool = True, results_md=None,
         md += ["Open circles: the pure-DEM element test (`studies/rve_test.py`) of the runs' "
                "[rve] packing under the same loading and confining pressure, at the runs' DEM "
                "steps per unit strain, to their final |ε_a| (σ_a = −σ_zz of the cell); cached in "
+               "the report folder's "
                + ", ".join(f"`{(r['folder']).relative_to(out).as_posix()}/`" for r in refs_all)
                + ".", ""]
     elif not rve_ref:

@@ -135,3 +135,30 @@ def test_folder_without_results_is_refused_by_name(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "femxdem report: error:" in err and str(empty) in err and "results.nc" in err
     assert not (tmp_path / "rep" / "report.md").exists()
+
+
+def _fake(test, weak=False, peak=3e5, peak_strain=0.02, vmin=3e4, max_eps_q=0.3, diffuse=False):
+    from types import SimpleNamespace
+    from studies.report import RunReport
+    run = SimpleNamespace(test=test, weak=weak, shape="cube", label=f"{'weak_' * weak}{test}")
+    rr = RunReport(run, {"peak": peak, "peak_strain": peak_strain, "min": vmin,
+                         "softening": 0.2, "final": peak})
+    rr.stats = {"max": max_eps_q, "max_over_median": 1.5 if diffuse else 4.0}
+    rr.band = {"diffuse": diffuse}
+    rr.rotation = {"inside": 0.2, "rest": 0.05, "ratio": 4.0, "max": 0.3}
+    return rr
+
+
+def test_findings_read_the_numbers():
+    from studies.report import findings
+    runs = [_fake("ctc", peak=3.1e5, peak_strain=0.025), _fake("pbc", peak=4.1e5, peak_strain=0.015),
+            _fake("cte", max_eps_q=0.1, diffuse=True),
+            _fake("ctc", weak=True, peak=2.9e5), _fake("pbc", weak=True, peak=4.3e5)]
+    f = findings(runs)
+    assert f[0].count("holds") == 1 and "does not hold" not in f[0]          # PBC vs CTC
+    assert "holds" in f[1] and "does not hold" not in f[1]                   # CTE diffuse
+    assert "does not hold" in f[2] and "CTE not run" in f[2]                # weak PBC higher
+    assert "not applicable" in f[3] and "holds" in f[3]                      # CTE has no band
+    only_pbc = findings([_fake("pbc")])
+    assert "not run (no uniform CTC cube)" in only_pbc[0]
+    assert "not run (no uniform CTE cube)" in only_pbc[1]
