@@ -150,6 +150,11 @@ SECTIONS: dict[str, list[Key]] = {
         _k("gravity_density", "float", 1600.0, "bulk density for gravity (kg/m³)", positive=True),
         _k("random_field", "bool", False, "Gauss points take different packings "
            "(rve.realizations of them), which the paper did not attempt"),
+        _k("rolling_resistance", "float", 0.0, "η_r: rolling friction of the contacts, the "
+           "largest rolling moment over |f_n| r̄ (YADE's CohFrictMat moment law; 0: none, the "
+           "paper's law). The packings are consolidated with it", lo=0.0, hi=10.0),
+        _k("rolling_stiffness", "float", 1.0, "α_r: rolling stiffness k_r = α_r k_s r₁ r₂ "
+           "(only with rolling_resistance > 0)", positive=True),
     ],
 }
 
@@ -323,6 +328,12 @@ def _cross_checks(d):
         bad = [i for i in d["weak_zone"]["x_columns"] if not 0 <= i < nx]
         if bad:
             _fail("weak_zone", "x_columns", f"must be element columns in [0, {nx - 1}], got {bad}")
+    eff = d["effects"]
+    if eff["rolling_stiffness"] != 1.0 and eff["rolling_resistance"] == 0.0:
+        _fail("effects", "rolling_stiffness", "is used only with effects.rolling_resistance > 0")
+    if eff["rolling_resistance"] > 0.0 and d["material"]["kind"] != "dem":
+        _fail("effects", "rolling_resistance", "is a contact law of the RVEs: needs "
+              "material.kind = 'dem'")
     if d["effects"]["random_field"] and r["realizations"] < 2:
         _fail("rve", "realizations", "must be >= 2 when effects.random_field = true")
     if d["parallel"]["transport"] == "serialized" and d["parallel"]["backend"] == "serial":

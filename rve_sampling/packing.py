@@ -88,6 +88,7 @@ class PackingSpec:
     def key(self) -> str:
         """Content hash of the spec: the cache file name."""
         d = asdict(self)
+        d["contact"] = self.contact.key_fields()
         d["format"] = PACKING_FORMAT
         blob = json.dumps(d, sort_keys=True, default=list).encode()
         return hashlib.sha256(blob).hexdigest()[:20]
@@ -206,21 +207,24 @@ def prepare_packing(spec: PackingSpec, cache_dir: str | os.PathLike | None = Non
                     tmp.unlink()
 
 
-def spec_from_section(rve, void_ratio: float, seed: int) -> PackingSpec:
-    """The PackingSpec of a scene's (or dataset spec's) [rve] section, at e₀ and seed."""
+def spec_from_section(rve, void_ratio: float, seed: int, effects=None) -> PackingSpec:
+    """The PackingSpec of a scene's (or dataset spec's) [rve] section, at e₀ and seed (and the
+    contact-level effects a scene's [effects] names: rolling resistance)."""
+    rolling = {} if effects is None else dict(rolling_friction=effects.rolling_resistance,
+                                              rolling_stiffness=effects.rolling_stiffness)
     return PackingSpec(
         n_particles=rve.particles, void_ratio=void_ratio, pressure=rve.pressure, seed=seed,
         distribution=rve.distribution, radius_min=rve.radius_min, radius_max=rve.radius_max,
         psd=tuple(zip(rve.psd[0::2], rve.psd[1::2])),
         contact=ContactModel(young=rve.young, poisson=rve.poisson, friction=rve.friction,
-                             density=rve.density, damping=rve.damping))
+                             density=rve.density, damping=rve.damping, **rolling))
 
 
 def packing_provider(log=print):
     """A run's packing provider: (scene, request) -> (path, packing id), prepared and cached."""
     def provide(scene, request):
-        p = prepare_packing(spec_from_section(scene.rve, request.void_ratio, request.seed),
-                            log=log)
+        p = prepare_packing(spec_from_section(scene.rve, request.void_ratio, request.seed,
+                                              scene.effects), log=log)
         log(f"packing {p.id}: e0={p.void_ratio:.4f} p0={p.pressure:.0f} Pa "
             f"({'cache' if p.from_cache else f'prepared in {p.seconds:.0f} s'})")
         return str(p.path), p.id

@@ -168,7 +168,7 @@ def test_bad_scene_is_refused_before_any_dem(tmp_path):
     assert not (tmp_path / "o" / "rve_log.h5").exists()
 
 
-def test_single_element_follows_the_pure_rve_test(tmp_path):
+def test_single_element_follows_the_pure_rve_test(packing_cache, tmp_path):
     """One element, smooth platens, all RVEs the same packing: a homogeneous CTC whose
     Gauss points must follow the pure-DEM drained CTC of that packing (Fig. 6 open circles),
     both at 3e5 DEM steps per unit strain (at the authors' 1e5 both are rate-dependent and the

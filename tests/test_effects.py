@@ -58,6 +58,40 @@ def test_rve_runs_only_the_engines_of_its_physics(dense100):
                                   "NewtonIntegrator"]
     rve.solve(np.diag([0, 0, -1e-3]))
     assert rve.engine_names()[-1] == "NewtonIntegrator" and len(rve.engine_names()) == 4
+    assert rve.contact_functors() == ["Ig2_Sphere_Sphere_ScGeom", "Ip2_FrictMat_FrictMat_FrictPhys",
+                                      "Law2_ScGeom_FrictPhys_CundallStrack"]
     assert rve.diagnostics(()) == {}                       # nothing unless asked
     assert set(rve.diagnostics(("void_ratio",))) == {"void_ratio"}
     rve.close()
+
+
+def test_rolling_resistance_only_when_named_and_it_raises_the_peak(packing_cache):
+    """effects.rolling_resistance = η_r: the packing is consolidated with the moment law and
+    the RVE runs its functors (and no other engine); a drained CTC peaks higher."""
+    from coupled.dem.element_tests import ElementTest, run_element_test
+    from rve_sampling.packing import prepare_packing, spec_from_section
+    sc = scene_from_text("[rve]\nparticles = 100\nvoid_ratio = 0.56\nseed = 3\n"
+                         "[effects]\nrolling_resistance = 0.1\n")
+    plain = spec_from_section(sc.rve, 0.56, 3)
+    rolling = spec_from_section(sc.rve, 0.56, 3, sc.effects)
+    assert rolling.contact.rolling_friction == 0.1 and plain.contact.rolling_friction == 0.0
+    assert rolling.key() != plain.key()
+    peaks = {}
+    for name, spec in (("plain", plain), ("rolling", rolling)):
+        rve = RVE(prepare_packing(spec, packing_cache, log=lambda m: None).path)
+        assert len(rve.engine_names()) == 4
+        if name == "rolling":
+            assert rve.contact_functors() == ["Ig2_Sphere_Sphere_ScGeom6D",
+                                              "Ip2_CohFrictMat_CohFrictMat_CohFrictPhys",
+                                              "Law2_ScGeom6D_CohFrictPhys_CohesionMoment"]
+        peaks[name] = run_element_test(rve, ElementTest(path="ctc", axial_strain=0.02))["q"].max()
+        rve.close()
+    print(peaks)
+    assert peaks["rolling"] > 1.15 * peaks["plain"]
+
+
+def test_rolling_stiffness_alone_is_refused():
+    import pytest
+    from coupled.scene import SceneError
+    with pytest.raises(SceneError, match=r"\[effects\]\.rolling_stiffness"):
+        scene_from_text("[effects]\nrolling_stiffness = 2.0\n")

@@ -11,6 +11,7 @@ k_n = E_c r*, k_t = ν_c k_n (eq. 10; YADE's ``Ip2_FrictMat_FrictMat_FrictPhys``
 from __future__ import annotations
 
 import glob
+import dataclasses
 import math
 import os
 import subprocess
@@ -88,6 +89,11 @@ class ContactModel:
     density: float = 2.65e5     # ρ_p, kg/m³ (scaled ×100 as in the paper)
     damping: float = 0.1        # α, local damping
     timestep_safety: float = 0.5  # dt = safety × P-wave critical step
+    # rolling resistance (not in the paper; effects.rolling_resistance): the rolling moment
+    # is elastic with k_r = α_r k_s r₁r₂ up to η_r |f_n| r̄ (YADE's CohFrictMat moment law);
+    # η_r = 0 keeps the paper's Cundall–Strack law and its engines
+    rolling_friction: float = 0.0   # η_r
+    rolling_stiffness: float = 1.0  # α_r
 
     def __post_init__(self):
         _check_positive("rve.young", self.young)
@@ -96,6 +102,20 @@ class ContactModel:
         _check_range("rve.friction", self.friction, 0.0, math.pi / 2)
         _check_range("rve.damping", self.damping, 0.0, 0.99)
         _check_range("rve.timestep_safety", self.timestep_safety, 1e-3, 1.0)
+        _check_range("effects.rolling_resistance", self.rolling_friction, 0.0, 10.0)
+        _check_positive("effects.rolling_stiffness", self.rolling_stiffness)
+
+    @property
+    def rolling(self) -> bool:
+        return self.rolling_friction > 0.0
+
+    def key_fields(self) -> dict:
+        """The fields that name a packing (rolling ones only when on: older caches stay valid)."""
+        d = dataclasses.asdict(self)
+        if not self.rolling:
+            d.pop("rolling_friction")
+            d.pop("rolling_stiffness")
+        return d
 
 
 def _check_positive(name, value):
@@ -420,6 +440,12 @@ class RVE:
         """Class names of the scene's engines (to check that only requested physics runs)."""
         return [e.__class__.__name__ for e in self._activate().engines]
 
+    def contact_functors(self) -> list[str]:
+        """Class names of the geometry, physics and law functors of the contact loop."""
+        loop = next(e for e in self._activate().engines if type(e).__name__ == "InteractionLoop")
+        return [type(f).__name__ for d in (loop.geomDispatcher, loop.physDispatcher,
+                                           loop.lawDispatcher) for f in d.functors]
+
     def unbalanced_force(self) -> float:
         self._activate()
         return float(_yade().utils.unbalancedForce())
@@ -539,9 +565,7 @@ def consolidate(out_file: str | os.PathLike, *, radii: np.ndarray, seed: int, pr
     t0 = time.perf_counter()
     try:
         O.periodic = True
-        mat = y.w.FrictMat(young=model.young, poisson=model.poisson,
-                           frictionAngle=consolidation_friction, density=model.density,
-                           label="granular")
+        mat = _material(model, consolidation_friction)
         O.materials.append(mat)
         sp = y.pack.SpherePack()
         radii = np.asarray(radii, float)
@@ -612,16 +636,30 @@ def consolidate(out_file: str | os.PathLike, *, radii: np.ndarray, seed: int, pr
         _release_scene(idx)
 
 
-def _engines(model: ContactModel) -> list:
-    """The engine list of a granular RVE: contact detection, contact law, integration."""
+def _material(model: ContactModel, friction: float):
     w = _yade().w
-    return [
-        w.ForceResetter(),
-        w.InsertionSortCollider([w.Bo1_Sphere_Aabb()]),
-        w.InteractionLoop([w.Ig2_Sphere_Sphere_ScGeom()], [w.Ip2_FrictMat_FrictMat_FrictPhys()],
-                          [w.Law2_ScGeom_FrictPhys_CundallStrack()]),
-        w.NewtonIntegrator(damping=model.damping),
-    ]
+    common = dict(young=model.young, poisson=model.poisson, frictionAngle=friction,
+                  density=model.density, label="granular")
+    if not model.rolling:
+        return w.FrictMat(**common)
+    return w.CohFrictMat(isCohesive=False, momentRotationLaw=True, etaRoll=model.rolling_friction,
+                         alphaKr=model.rolling_stiffness, **common)
+
+
+def _engines(model: ContactModel) -> list:
+    """The engine list of a granular RVE: contact detection, contact law, integration
+    (the paper's linear Cundall–Strack law; with rolling resistance, the moment law too)."""
+    w = _yade().w
+    if model.rolling:
+        loop = w.InteractionLoop(
+            [w.Ig2_Sphere_Sphere_ScGeom6D()], [w.Ip2_CohFrictMat_CohFrictMat_CohFrictPhys()],
+            [w.Law2_ScGeom6D_CohFrictPhys_CohesionMoment(useIncrementalForm=True,
+                                                        always_use_moment_law=True)])
+    else:
+        loop = w.InteractionLoop([w.Ig2_Sphere_Sphere_ScGeom()], [w.Ip2_FrictMat_FrictMat_FrictPhys()],
+                                 [w.Law2_ScGeom_FrictPhys_CundallStrack()])
+    return [w.ForceResetter(), w.InsertionSortCollider([w.Bo1_Sphere_Aabb()]), loop,
+            w.NewtonIntegrator(damping=model.damping)]
 
 
 def _place_spheres(radii: np.ndarray, L: float, rng: np.random.Generator) -> list:
