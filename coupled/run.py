@@ -220,7 +220,8 @@ class Run:
             self.outputs.step(rec, self.solver, self.model,
                               final=rec.step == ld.steps and rec.completes_step)
             k = sc.outputs.checkpoint_every
-            if rec.completes_step and k and rec.step % k == 0 and rec.step < ld.steps:
+            # the last step too: its RVE states are what a report's force chains show
+            if rec.completes_step and k and (rec.step % k == 0 or rec.step == ld.steps):
                 self._checkpoint()
             self._start_step()
             t_out += time.perf_counter() - t1

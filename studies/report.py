@@ -288,13 +288,10 @@ def point_histories(run: RunData, gp: int) -> dict:
 
 def _packing_spec(scene):
     """The PackingSpec of the scene's uniform [rve] packing, as the run's packing provider
-    builds it (with the scene's [effects] where spec_from_section takes them)."""
-    import inspect
+    builds it (contact-level effects included)."""
     from rve_sampling.packing import spec_from_section
     r = scene.rve
-    if "effects" in inspect.signature(spec_from_section).parameters:
-        return spec_from_section(r, r.void_ratio, r.seed, effects=scene.effects)
-    return spec_from_section(r, r.void_ratio, r.seed)
+    return spec_from_section(r, r.void_ratio, r.seed, scene.effects)
 
 
 def _reference_key(run: RunData, strain: float) -> dict:
@@ -369,8 +366,7 @@ def contact_snapshot(state_file: Path) -> dict:
     try:
         c = rve.contacts()
         h = rve.cell
-        # the engine has no positions accessor: read the bodies of this RVE's own scene
-        pos = np.array([tuple(b.state.pos) for b in rve._activate().bodies])
+        pos = rve.positions()
     finally:
         rve.close()
     frac = np.linalg.solve(h, pos.T).T

@@ -440,6 +440,10 @@ class RVE:
         """Class names of the scene's engines (to check that only requested physics runs)."""
         return [e.__class__.__name__ for e in self._activate().engines]
 
+    def positions(self) -> np.ndarray:
+        """Particle centres (n, 3), m, in the order of the bodies."""
+        return np.array([b.state.pos for b in self._activate().bodies], float)
+
     def contact_functors(self) -> list[str]:
         """Class names of the geometry, physics and law functors of the contact loop."""
         loop = next(e for e in self._activate().engines if type(e).__name__ == "InteractionLoop")
