@@ -66,8 +66,8 @@ def test_report_files_tables_findings_and_figures(tiny):
     assert 'src="figures/' not in page  # self-contained
     # one element has no layer away from the platens: the report says which points it took
     assert "fewer than 3 element layers" in md
-    # the last step was not checkpointed: the RVE states of step 2 are used, and said so
-    assert "RVE states of step 2" in md
+    # runs checkpoint their last step: the force chains are those of the final state
+    assert "RVE states of step 3." in md
     names = {f.name for f in r["figures"]}
     assert {"stress_strain_ctc.png", "tiny-ctc_points.png", "tiny-ctc_band.png",
             "tiny-ctc_microstructure.png"} <= names
