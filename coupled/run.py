@@ -123,7 +123,8 @@ class Run:
                                      criterion=sv.criterion, max_iter=sv.max_iterations,
                                      max_cuts=sv.max_cuts, anderson=sv.anderson,
                                      predictor=sv.predictor,
-                                     min_jacobian_ratio=sv.min_jacobian_ratio)
+                                     min_jacobian_ratio=sv.min_jacobian_ratio,
+                                     tangent_floor=sv.tangent_floor)
         self.progress_state = {"iter": 0}
         self.solver = Solver(self.spec, self.model, self.bc, self.options,
                              pressure=scene.loading.confining, progress=self._on_iteration)
@@ -303,6 +304,7 @@ class Run:
                  last_du=(s._last_increment[0] if s._last_increment else np.zeros(0)),
                  last_dw=(s._last_increment[1] if s._last_increment else 0.0),
                  log_rows=self.solve_log.rows if self.solve_log else 0,
+                 tangent_floor=(s._floor if s._floor is not None else np.zeros(0)),
                  records=json.dumps([_record_dict(r) for r in s.records]))
         self.outputs.save_state(tmp)
         old = self.out / "checkpoint.old"
@@ -330,6 +332,8 @@ class Run:
         if s.opt.updated_geometry:  # exactly the committed geometry, not x0 + u re-rounded
             s.x_geom = st["x_geom"].copy()
             s.geom = volume_geometry(s.x_geom[self.spec.conn], s.rule)
+        if "tangent_floor" in st and st["tangent_floor"].size:
+            s._floor = st["tangent_floor"].copy()   # from the run's initial tangent
         if st["last_du"].size:
             s._last_increment = (st["last_du"].copy(), float(st["last_dw"]))
         s.records = [StepRecord(**{**d, "reaction_top": np.array(d["reaction_top"])})

@@ -121,6 +121,9 @@ SECTIONS: dict[str, list[Key]] = {
            "the authors)", choices=("extrapolate", "tangent")),
         _k("anderson", "int", 4, "Anderson acceleration depth of the Newton steps (0: plain "
            "Newton with the eq. 9 tangent, as the authors)", lo=0, hi=20),
+        _k("tangent_floor", "float", 0.0, "add this fraction of the isotropic part of the "
+           "initial mean RVE tangent to the Newton matrix (not to the stress): keeps K regular "
+           "where RVEs lose contacts (extension at low mean stress)", lo=0.0, hi=1.0),
         _k("min_jacobian_ratio", "float", 0.02, "stop when an element's min/max det J falls "
            "below this", lo=0.0, hi=1.0),
     ],

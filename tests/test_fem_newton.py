@@ -218,3 +218,15 @@ def test_progress_callback_and_records():
 def test_fem_errors_share_base():
     for cls in (ElementInversion, NonFiniteResponse, NotConverged):
         assert issubclass(cls, FEMError)
+
+
+def test_isotropic_part_of_an_isotropic_tangent_is_itself():
+    from coupled.fem.materials import isotropic_tensor
+    from coupled.fem.newton import isotropic_part
+    C = isotropic_tensor(3.0e7, 2.0e7)
+    np.testing.assert_allclose(isotropic_part(C), C, rtol=1e-12)
+    # of a transversely isotropic one: the same bulk modulus
+    C2 = C.copy()
+    C2[2, 2, 2, 2] *= 2.0
+    eye = np.eye(3)
+    assert np.isclose(np.einsum("iijj->", isotropic_part(C2)), np.einsum("iijj->", C2))

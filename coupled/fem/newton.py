@@ -131,6 +131,11 @@ class SolverOptions:
     # (monotonic loading: the pattern of the last step is a far better guess than the
     # elastic tangent of a yielding material), falling back to "tangent" at the first step
     predictor: str = "tangent"
+    # Newton-matrix regularization: add this fraction of the isotropic part of the initial
+    # mean tangent to every Gauss point's tangent in K (never to the stress, so converged
+    # states are unchanged). An RVE that loses its contacts (extension at low mean stress)
+    # has a near-zero eq. 9 tangent: without a floor K turns singular and the step fails
+    tangent_floor: float = 0.0
 
     def __post_init__(self):
         if self.criterion not in ("force", "disp", "both", "either"):
@@ -139,6 +144,18 @@ class SolverOptions:
             raise ValueError("predictor must be tangent|extrapolate")
         if self.linear_solver not in ("auto", "splu", "bicgstab", "cg"):
             raise ValueError("linear_solver must be auto|splu|bicgstab|cg")
+        if not 0.0 <= self.tangent_floor <= 1.0:
+            raise ValueError(f"tangent_floor must be in [0, 1], got {self.tangent_floor!r}")
+
+
+def isotropic_part(tangent: np.ndarray) -> np.ndarray:
+    """3K J + 2G K of a 3×3×3×3 tensor: K = C_iijj/9, G = (C_ijij − C_iijj/3)/10."""
+    eye = np.eye(3)
+    bulk = np.einsum("iijj->", tangent) / 9.0
+    shear = (np.einsum("ijij->", tangent) - 3.0 * bulk) / 10.0
+    vol = np.einsum("ij,kl->ijkl", eye, eye) / 3.0
+    sym = 0.5 * (np.einsum("ik,jl->ijkl", eye, eye) + np.einsum("il,jk->ijkl", eye, eye))
+    return 3.0 * bulk * vol + 2.0 * shear * (sym - vol)
 
 
 @dataclass
@@ -239,6 +256,11 @@ class Solver:
         self.top_nodes = np.unique(bc.axial_dofs // 3)
         self.top_area0 = specimen.facet_area("top", self.x0, self.rule)
         self.height0 = specimen.height
+        self._floor = (self.opt.tangent_floor * isotropic_part(np.mean(model.tangent, axis=0))
+                       if self.opt.tangent_floor > 0 else None)
+
+    def _newton_tangent(self, tangent: np.ndarray) -> np.ndarray:
+        return tangent if self._floor is None else tangent + self._floor
 
     # ---- state views -------------------------------------------------------------------
     @property
@@ -328,7 +350,8 @@ class Solver:
         if o.predictor == "extrapolate" and last is not None and last[1] != 0 and dw != 0:
             du[asm.free_dofs] = last[0][asm.free_dofs] * (dw / last[1])
         else:
-            K, lift = asm.stiffness(self.geom, self.model.tangent, x_load, p_end, prescribed)
+            K, lift = asm.stiffness(self.geom, self._newton_tangent(self.model.tangent), x_load,
+                                    p_end, prescribed)
             du[asm.free_dofs] = self._solve(K, R[asm.free_dofs] - lift)
         rd = 1.0
         fh, dh = [], []
@@ -384,8 +407,8 @@ class Solver:
                 raise NotConverged(fh, "diverged")
             if k == o.max_iter:
                 break
-            K, _ = asm.stiffness(geom_t, resp.tangent, x_t if (upd and o.pressure_stiffness)
-                                 else None, p_end)
+            K, _ = asm.stiffness(geom_t, self._newton_tangent(resp.tangent),
+                                 x_t if (upd and o.pressure_stiffness) else None, p_end)
             delta = self._solve(K, R[asm.free_dofs])
             if o.anderson > 0:
                 delta = _anderson(xs, fs, du[asm.free_dofs], delta, o.anderson)

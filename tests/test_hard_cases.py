@@ -1,0 +1,54 @@
+"""Hard cases stay numerically stable (issue 7): real RVEs, each with its expected behaviour."""
+from __future__ import annotations
+
+import numpy as np
+import xarray as xr
+
+from coupled.run import run_scene
+from coupled.scene import scene_from_text
+
+LOW_STRESS_CTE = """
+[specimen]
+size = [0.05, 0.05, 0.05]
+elements = [1, 1, 1]
+[rve]
+particles = 100
+void_ratio = 0.56
+seed = 3
+[loading]
+test = "cte"
+platens = "smooth"
+confining = 1e4
+axial_strain = 0.02
+steps = 4
+[solver]
+max_cuts = 2
+tangent_floor = 0.05
+[parallel]
+backend = "serial"
+[outputs]
+fields = ["stress", "coordination_number"]
+vtk = false
+figures = false
+log = false
+checkpoint_every = 0
+"""
+
+
+def test_extension_at_low_mean_stress_never_gives_nan(packing_cache, tmp_path):
+    """CTE at 10 kPa on packings made at 100 kPa: the RVEs unload until they lose their
+    contact network (coordination number from 4.6 to ~2, below the isostatic 4), the eq. 9
+    tangent is near zero, and the DEM stress is noise at the solver tolerance. Expected: the
+    tangent floor keeps the Newton matrix regular, every committed number is finite, and the
+    run either finishes or stops cleanly at its last committed step with a message."""
+    from rve_sampling.packing import packing_provider
+    s = run_scene(scene_from_text(LOW_STRESS_CTE), tmp_path / "run",
+                  packing_provider(log=lambda m: None), log=lambda m: None)
+    with xr.open_dataset(tmp_path / "run" / "results.nc", engine="h5netcdf") as ds:
+        assert np.isfinite(ds.axial_stress.values).all()
+        assert np.isfinite(ds.gp_stress.values).all()
+        z = ds.gp_coordination_number.values
+        assert np.isfinite(z).all()
+        assert z[0].min() > 4 and z[-1].max() < 3.0          # the contact network is gone
+        assert ds.axial_stress.values[-1] < 0.5e4             # σ_a fell well below σ_r
+    assert s["completed"] or "last committed state kept" in s["failure"]
