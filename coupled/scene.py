@@ -69,6 +69,9 @@ SECTIONS: dict[str, list[Key]] = {
         _k("realizations", "int", 1,
            "distinct packings (seeds seed, seed+1, ...); Gauss points take them in turn "
            "only with effects.random_field, otherwise all use the first", lo=1, hi=1000),
+        _k("void_ratio_tol", "float", 0.01, "accept a packing with |e - e0| <= this (a small "
+           "cell packs no denser than it can: e.g. e0 = 0.53 +- 0.03 takes the frictionless "
+           "'dense' state of 125 to 1000 particles)", positive=True, hi=0.2),
         _k("distribution", "str", "uniform", "radius distribution", choices=("uniform", "psd")),
         _k("radius_min", "float", 2.0e-3, "smallest radius (m)", positive=True),
         _k("radius_max", "float", 6.0e-3, "largest radius (m)", positive=True),

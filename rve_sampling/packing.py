@@ -215,7 +215,7 @@ def spec_from_section(rve, void_ratio: float, seed: int, effects=None) -> Packin
     return PackingSpec(
         n_particles=rve.particles, void_ratio=void_ratio, pressure=rve.pressure, seed=seed,
         distribution=rve.distribution, radius_min=rve.radius_min, radius_max=rve.radius_max,
-        psd=tuple(zip(rve.psd[0::2], rve.psd[1::2])),
+        psd=tuple(zip(rve.psd[0::2], rve.psd[1::2])), void_ratio_tol=rve.void_ratio_tol,
         contact=ContactModel(young=rve.young, poisson=rve.poisson, friction=rve.friction,
                              density=rve.density, damping=rve.damping, **rolling))
 
