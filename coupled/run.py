@@ -201,7 +201,7 @@ class Run:
         t_loop = time.perf_counter()
         timing = getattr(self.model, "timing", None)
         dem0 = timing.dem_wall if timing else 0.0
-        self._pool_wall0 = timing.wall if timing else 0.0
+        self._pool_in_solver = 0.0   # pool rounds inside the Newton loop (not checkpoints)
         t_solver = 0.0
         t_out = 0.0
         failure = None
@@ -209,13 +209,15 @@ class Run:
         todo = increments[self.solver.step_count:]
         it = self.solver.run_loading(todo, on_failure="stop")
         while True:
-            t0 = time.perf_counter()
+            t0, p0 = time.perf_counter(), (timing.wall if timing else 0.0)
             try:
                 rec = next(it)
             except StopIteration:
                 t_solver += time.perf_counter() - t0
+                self._pool_in_solver += (timing.wall - p0) if timing else 0.0
                 break
             t_solver += time.perf_counter() - t0
+            self._pool_in_solver += (timing.wall - p0) if timing else 0.0
             t1 = time.perf_counter()
             self._progress(rec, ld.steps, t_loop)
             self.outputs.step(rec, self.solver, self.model,
@@ -264,8 +266,7 @@ class Run:
         log_s = self.solve_log.seconds if self.solve_log else 0.0
         dem = timing.worker_wall if timing else 0.0
         transport = timing.transport if timing else 0.0
-        pool_loop = (timing.wall - self._pool_wall0) if timing else 0.0
-        fem = max(0.0, t_solver - pool_loop - log_s)
+        fem = max(0.0, t_solver - self._pool_in_solver - log_s)
         return {
             "scene": self.scene.scene.name,
             "completed": failure is None and bool(recs) and recs[-1].step == self.scene.loading.steps,

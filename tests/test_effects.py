@@ -95,3 +95,55 @@ def test_rolling_stiffness_alone_is_refused():
     from coupled.scene import SceneError
     with pytest.raises(SceneError, match=r"\[effects\]\.rolling_stiffness"):
         scene_from_text("[effects]\nrolling_stiffness = 2.0\n")
+
+
+def test_random_field_draws_packings_per_gauss_point_only_when_named(packing_cache, tmp_path):
+    """effects.random_field: the Gauss points start from rve.realizations packings (seeds
+    rve.seed + k) drawn with the scene's seed; without it every point shares one packing, and
+    a homogeneous element then answers the same at every point."""
+    from coupled.run import build_specimen, plan_packings
+    from rve_sampling.packing import packing_provider
+    text = """
+[scene]
+seed = {seed}
+[specimen]
+size = [0.05, 0.05, 0.05]
+elements = [1, 1, 1]
+[rve]
+particles = 100
+void_ratio = 0.56
+seed = 1
+realizations = 2
+[loading]
+platens = "smooth"
+axial_strain = 0.004
+steps = 2
+[effects]
+random_field = {rf}
+[parallel]
+backend = "serial"
+[outputs]
+fields = ["stress"]
+track = [0, 1, 2, 3, 4, 5, 6, 7]
+vtk = false
+figures = false
+log = false
+checkpoint_every = 0
+"""
+    uniform = scene_from_text(text.format(seed=1, rf="false"))
+    field = scene_from_text(text.format(seed=1, rf="true"))
+    req_u, idx_u = plan_packings(uniform, build_specimen(uniform))
+    req_f, idx_f = plan_packings(field, build_specimen(field))
+    assert [r.seed for r in req_u] == [1] and set(idx_u) == {0}
+    assert [r.seed for r in req_f] == [1, 2] and set(idx_f) == {0, 1}
+    again = plan_packings(field, build_specimen(field))[1]
+    other = scene_from_text(text.format(seed=5, rf="true"))
+    assert np.array_equal(again, idx_f)
+    assert not np.array_equal(plan_packings(other, build_specimen(other))[1], idx_f)
+    spread = {}
+    for name, sc in (("uniform", uniform), ("field", field)):
+        run_scene(sc, tmp_path / name, packing_provider(log=lambda m: None), log=lambda m: None)
+        with xr.open_dataset(tmp_path / name / "results.nc", engine="h5netcdf") as ds:
+            spread[name] = float(ds.gp_q.values[-1].std() / ds.gp_q.values[-1].mean())
+    print(spread)
+    assert spread["field"] > 3 * spread["uniform"]

@@ -52,3 +52,21 @@ def test_extension_at_low_mean_stress_never_gives_nan(packing_cache, tmp_path):
         assert z[0].min() > 4 and z[-1].max() < 3.0          # the contact network is gone
         assert ds.axial_stress.values[-1] < 0.5e4             # σ_a fell well below σ_r
     assert s["completed"] or "last committed state kept" in s["failure"]
+
+
+def test_cylinder_stretched_until_elements_invert_stops_cleanly():
+    """The cylinder under extension (rough platens) distorts until elements invert: the run
+    stops with ElementInversion naming the elements, the last committed step kept and finite
+    (linear elastic through the same constitutive interface as the RVEs)."""
+    from coupled.fem import (ElementInversion, Increment, LinearElastic, Solver, SolverOptions,
+                             cylinder_mesh, platen_bc)
+    spec = cylinder_mesh(n_core=1, n_ring=1, n_z=2)
+    mat = LinearElastic(50e6, 0.45, spec.n_elements * 8)
+    s = Solver(spec, mat, platen_bc(spec), SolverOptions(max_cuts=12, min_step_fraction=1e-4,
+                                                         max_iter=20))
+    recs = list(s.run_loading([Increment(+3.0 * spec.height)], on_failure="stop"))
+    assert isinstance(s.failure, ElementInversion)
+    msg = str(s.failure)
+    assert "inverted" in msg and "elements [" in msg and "last committed state kept" in msg
+    assert recs and s.records == recs and recs[-1].axial_strain < -0.5   # extension: negative
+    assert np.isfinite(s.u).all() and np.isfinite(s.stress).all()
