@@ -48,7 +48,7 @@ SMALL = {
     "rve.particles": [125, 300, 580, 1000],
     "rve.steps_per_strain": [3e4, 3e5],
     "loading.steps": [6, 24],
-    "solver.rtol_force": [1e-1, 1e-2],
+    "solver.rtol_force": [1e-1, 5e-2, 1e-2],
     "specimen.elements": [[1, 1, 1]],
     "rve.update": ["incremental"],
 }
