@@ -56,7 +56,9 @@ FULL = {
     "rve.steps_per_strain": [1e6], "loading.steps": [48], "solver.rtol_force": [3e-3],
     "specimen.elements": [[2, 2, 4]],
 }
-REALIZATIONS = {"small": [1, 2, 3], "full": [1, 2, 3, 4, 5]}
+# packing seeds per RVE size (the small sweep takes fewer of the costly large RVEs)
+REALIZATIONS = {"small": {125: [1, 2, 3], 300: [1, 2, 3], 580: [1, 2], 1000: [1, 2]},
+                "full": {n: [1, 2, 3, 4, 5] for n in (125, 300, 580, 1000)}}
 REFERENCE = {"small": {"rve.particles": 1000, "rve.steps_per_strain": 3e5, "loading.steps": 24,
                        "solver.rtol_force": 1e-2},
              "full": {"rve.particles": 1000, "rve.steps_per_strain": 1e6, "loading.steps": 48,
@@ -86,7 +88,7 @@ def cases(full: bool, surrogate: str | None) -> list[Case]:
             grid[k] = grid.get(k, []) + v
     for knob, values in grid.items():
         for v in values:
-            seeds = REALIZATIONS[scale] if knob == "rve.particles" else [1]
+            seeds = REALIZATIONS[scale][v] if knob == "rve.particles" else [1]
             for s in seeds:
                 if knob != "rve.particles" and v == BASE[knob]:
                     continue
