@@ -145,5 +145,11 @@ checkpoint_every = 0
         run_scene(sc, tmp_path / name, packing_provider(log=lambda m: None), log=lambda m: None)
         with xr.open_dataset(tmp_path / name / "results.nc", engine="h5netcdf") as ds:
             spread[name] = float(ds.gp_q.values[-1].std() / ds.gp_q.values[-1].mean())
+            # no output the scene did not name: only the stress field, no diagnostics
+            assert [k for k in ds.data_vars if k.startswith("field_")] == ["field_stress"]
+            assert not any(k in ds for k in ("gp_void_ratio", "gp_fabric_anisotropy",
+                                             "gp_mean_rotation", "gp_coordination_number"))
+        assert sorted(p.name for p in (tmp_path / name).iterdir()) == [
+            "results.nc", "scene.toml", "summary.json"]       # no log, VTK, figures
     print(spread)
     assert spread["field"] > 3 * spread["uniform"]
