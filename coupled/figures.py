@@ -64,7 +64,8 @@ def contour_figure(spec, x, nodal: np.ndarray, name: str, label: str, path: Path
     for k, (title, view) in enumerate(views):
         pl.subplot(0, k)
         if view.get("slice") is None:
-            mesh = grid
+            # quadratic faces subdivided: a cylinder looks round, not octagonal
+            mesh = grid.extract_surface(nonlinear_subdivision=3, algorithm="dataset_surface")
         else:
             normal, origin = view["slice"]
             mesh = grid.slice(normal=normal, origin=centre if origin is None else origin)
