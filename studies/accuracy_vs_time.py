@@ -108,8 +108,7 @@ def run_case(case: Case, out: Path, provide, log) -> Path:
     from coupled.run import run_scene
     from coupled.scene import scene_from_text
     folder = out / case.label
-    summary = folder / "summary.json"
-    if summary.exists() and json.loads(summary.read_text()).get("completed"):
+    if (folder / "summary.json").exists():   # done (a run that stopped is a result too)
         return folder
     over = {**BASE, **case.over}
     sc = scene_from_text(_toml(over))
@@ -153,7 +152,9 @@ def measure(folder: Path) -> dict:
     z = gauss_coordinates(build_specimen(sc), x)[:, 2]
     packing = json.loads((folder / "summary.json").read_text()).get("packings")
     return dict(strain=ea, stress=sa, eps_q_z=z, eps_q=eq, summary=s, packing=packing,
-                particles=sc.rve.particles, wall=s["wall_seconds"],
+                # the load steps' loop: without packing preparation (cached after the first
+                # run) and worker start-up, which differ between otherwise equal runs
+                particles=sc.rve.particles, wall=s["loop_seconds"], total=s["wall_seconds"],
                 particle_steps=float(s["dem_steps"]) * sc.rve.particles,
                 breakdown=s["time_breakdown"], completed=s["completed"])
 
@@ -202,7 +203,8 @@ def main(argv=None) -> int:
         m = meas[c.label]
         e = errors(m, ref, height)
         rows.append(dict(label=c.label, knob=SHORT[c.knob], value=c.value,
-                         seed=c.over.get("rve.seed", 1), wall=m["wall"],
+                         seed=c.over.get("rve.seed", 1), wall=m["wall"], total=m["total"],
+                         failure=m["summary"].get("failure"),
                          particle_steps=m["particle_steps"], completed=m["completed"],
                          peak_kpa=float(np.max(m["stress"])) / 1e3, **e,
                          **{f"t_{k}": v for k, v in m["breakdown"].items()}))
@@ -214,6 +216,7 @@ def main(argv=None) -> int:
     pareto_figure(rows, out / "pareto.png")
     print("\n" + table)
     print("\n" + spread_table(spread))
+    print("\n" + settings_table(rows))
     print("\n" + verdict)
     if a.doc:
         write_doc(Path(a.doc), rows, spread, verdict, out, a, time.perf_counter() - t0)
@@ -234,22 +237,52 @@ def realization_spread(rows) -> list[dict]:
     return out
 
 
+def settings(rows) -> list[dict]:
+    """Runs grouped by setting (knob, value): the realizations of an RVE size together (the
+    base run is the 300-particle seed 1), their errors and loop seconds averaged."""
+    groups: dict = {}
+    for r in rows:
+        if r["label"] == "reference":
+            continue
+        key = ("particles", str(BASE["rve.particles"])) if r["label"] == "base" else (r["knob"], str(r["value"]))
+        groups.setdefault(key, []).append(r)
+    out = []
+    for (knob, value), rs in groups.items():
+        out.append(dict(knob=knob, value=value, runs=len(rs), completed=all(r["completed"] for r in rs),
+                        curve=float(np.mean([r["curve"] for r in rs])),
+                        eps_q=float(np.mean([r["eps_q"] for r in rs])),
+                        wall=float(np.mean([r["wall"] for r in rs]))))
+    return out
+
+
 def cheapest_within(rows, tol: float) -> str:
-    ok = [r for r in rows if r["label"] != "reference" and r["completed"]
-          and r["curve"] <= tol and r["eps_q"] <= 2 * tol]
+    """The cheapest setting whose mean error (over its realizations) is within tol: a single
+    realization's error is as noisy as the realization spread."""
+    ok = [g for g in settings(rows) if g["completed"] and g["curve"] <= tol and g["eps_q"] <= 2 * tol]
+    ref = next(r for r in rows if r["label"] == "reference")
     if not ok:
         return f"No setting is within {100 * tol:.0f} % of the reference curve."
-    best = min(ok, key=lambda r: r["wall"])
-    ref = next(r for r in rows if r["label"] == "reference")
+    best = min(ok, key=lambda g: g["wall"])
     return (f"Cheapest setting within {100 * tol:.0f} % of the reference curve (and "
-            f"{200 * tol:.0f} % of its ε_q profile): **{best['label']}** ({best['knob']} = "
-            f"{best['value']}): curve error {100 * best['curve']:.1f} %, ε_q error "
-            f"{100 * best['eps_q']:.1f} %, {best['wall']:.0f} s against the reference's "
-            f"{ref['wall']:.0f} s ({ref['wall'] / best['wall']:.1f}x less time).")
+            f"{200 * tol:.0f} % of its ε_q profile), errors averaged over its realizations: "
+            f"**{best['knob']} = {best['value']}**, the base otherwise ({best['runs']} run(s)): "
+            f"curve error {100 * best['curve']:.1f} %, ε_q error {100 * best['eps_q']:.1f} %, "
+            f"{best['wall']:.0f} s of load steps against the reference's {ref['wall']:.0f} s "
+            f"({ref['wall'] / best['wall']:.1f}x less time).")
+
+
+def settings_table(rows) -> str:
+    lines = ["| setting | runs | mean curve error | mean ε_q error | mean load-step seconds |",
+             "|---|---|---|---|---|"]
+    for g in sorted(settings(rows), key=lambda g: g["wall"]):
+        flag = "" if g["completed"] else " (stopped)"
+        lines.append(f"| {g['knob']} = {g['value']}{flag} | {g['runs']} | {100 * g['curve']:.1f} % | "
+                     f"{100 * g['eps_q']:.1f} % | {g['wall']:.0f} |")
+    return "\n".join(lines)
 
 
 def markdown_table(rows) -> str:
-    head = ("| run | knob | value | wall s | DEM particle-steps | peak σ_a kPa | curve error | "
+    head = ("| run | knob | value | load-step s | DEM particle-steps | peak σ_a kPa | curve error | "
             "peak error | ε_q error | DEM s | FEM s | transport s | logging s | other s |")
     lines = [head, "|" + "---|" * 14]
     for r in sorted(rows, key=lambda r: r["wall"]):
@@ -276,7 +309,7 @@ def pareto_figure(rows, path: Path) -> None:
     fig, axes = figure(2, width=6.0, height=4.8)
     knobs = sorted({r["knob"] for r in rows})
     colors = dict(zip(knobs, [f"C{i}" for i in range(len(knobs))]))
-    for ax, xkey, xlabel in ((axes[0], "wall", "wall time (s)"),
+    for ax, xkey, xlabel in ((axes[0], "wall", "wall time of the load steps (s)"),
                              (axes[1], "particle_steps", "DEM particle-steps")):
         for k in knobs:
             rs = [r for r in rows if r["knob"] == k]
@@ -320,8 +353,9 @@ def write_doc(doc: Path, rows, spread, verdict, out: Path, a, seconds: float) ->
                      ("specimen", "rve", "loading", "solver"))
     text = f"""# Accuracy versus time
 
-`{cmd}` ({'full' if a.full else 'small'} sweep, {seconds / 60:.0f} min on this 2-core machine
-including the packings; completed runs are reused when the command is repeated).
+`{cmd}` ({'full' if a.full else 'small'} sweep: {len(rows)} runs, {sum(r['total'] for r in rows) / 60:.0f} min
+on this 2-core machine including the packings' preparation; runs already in the output folder
+are reused when the command is repeated, so the tables can be remade in a minute).
 
 Base scene: {base}. Each run changes one knob; the reference sets every knob to its finest
 value at once ({', '.join(f'{k} = {v}' for k, v in REFERENCE['full' if a.full else 'small'].items())}).
@@ -332,6 +366,13 @@ largest slab value.
 ![Pareto plot](figures/accuracy_vs_time_pareto.png)
 
 {verdict}
+
+Settings (the realizations of an RVE size averaged):
+
+{settings_table(rows)}
+
+Every run (seconds: the load steps' loop, without packing preparation and worker start-up;
+the breakdown columns are of the whole run):
 
 {markdown_table(rows)}
 
