@@ -30,9 +30,9 @@ def stress_strain_figure(ds, path: Path, title: str = ""):
     a1.plot(ea, np.asarray(ds.axial_stress) / 1e3, "-", lw=1.5, label="FEM×DEM (nominal)")
     a2.plot(ea, 100 * np.asarray(ds.volumetric_strain), "-", lw=1.5, label="FEM×DEM specimen")
     a1.set_xlabel("axial strain ε_a (%)")
-    a1.set_ylabel("nominal axial stress σ_a (kPa)")
+    a1.set_ylabel("nominal axial stress σ_a (kPa, compression +)")
     a2.set_xlabel("axial strain ε_a (%)")
-    a2.set_ylabel("volumetric strain ε_v (%)")
+    a2.set_ylabel("volumetric strain ε_v (%, compression +)")
     a2.axhline(0, color="k", lw=0.5)
     for a in (a1, a2):
         a.grid(alpha=0.3)
