@@ -116,9 +116,7 @@ class RVEHost:
             if self.applied[gp] is not None:
                 raise RuntimeError("save() between a trial and its commit")
             rve.save(state_file(folder, gp))
-            self._checkpoint(gp)   # a resumed run starts from here too: same restores after
-        self.since_checkpoint = 0
-        return {}
+        return {}  # the callers reload from these files next, which checkpoints in memory
 
     def cmd_reload(self, folder):
         """Continue every RVE from its state file in ``folder`` (written by save)."""

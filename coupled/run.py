@@ -210,14 +210,11 @@ class Run:
         it = self.solver.run_loading(todo, on_failure="stop")
         while True:
             t0, p0 = time.perf_counter(), (timing.wall if timing else 0.0)
-            try:
-                rec = next(it)
-            except StopIteration:
-                t_solver += time.perf_counter() - t0
-                self._pool_in_solver += (timing.wall - p0) if timing else 0.0
-                break
+            rec = next(it, None)
             t_solver += time.perf_counter() - t0
             self._pool_in_solver += (timing.wall - p0) if timing else 0.0
+            if rec is None:
+                break
             t1 = time.perf_counter()
             self._progress(rec, ld.steps, t_loop)
             self.outputs.step(rec, self.solver, self.model,

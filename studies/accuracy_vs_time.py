@@ -150,8 +150,7 @@ def measure(folder: Path) -> dict:
         eq = ds.field_eps_q.values[-1].copy()
         x = ds.node_xyz.values[-1].copy()
     z = gauss_coordinates(build_specimen(sc), x)[:, 2]
-    packing = json.loads((folder / "summary.json").read_text()).get("packings")
-    return dict(strain=ea, stress=sa, eps_q_z=z, eps_q=eq, summary=s, packing=packing,
+    return dict(strain=ea, stress=sa, eps_q_z=z, eps_q=eq, summary=s,
                 # the load steps' loop: without packing preparation (cached after the first
                 # run) and worker start-up, which differ between otherwise equal runs
                 particles=sc.rve.particles, wall=s["loop_seconds"], total=s["wall_seconds"],
@@ -223,36 +222,39 @@ def main(argv=None) -> int:
     return 0
 
 
-def realization_spread(rows) -> list[dict]:
-    out = []
-    for n in sorted({r["value"] for r in rows if r["knob"] == "particles"} | {BASE["rve.particles"]}):
-        peaks = [r["peak_kpa"] for r in rows if (r["knob"] == "particles" and r["value"] == n)
-                 or (n == BASE["rve.particles"] and r["label"] == "base")]
-        curves = [r["curve"] for r in rows if (r["knob"] == "particles" and r["value"] == n)
-                  or (n == BASE["rve.particles"] and r["label"] == "base")]
-        if len(peaks) > 1:
-            out.append(dict(particles=n, realizations=len(peaks), mean_peak=float(np.mean(peaks)),
-                            spread=float(np.std(peaks, ddof=1) / np.mean(peaks)),
-                            mean_curve_error=float(np.mean(curves))))
-    return out
-
-
-def settings(rows) -> list[dict]:
-    """Runs grouped by setting (knob, value): the realizations of an RVE size together (the
-    base run is the 300-particle seed 1), their errors and loop seconds averaged."""
-    groups: dict = {}
+def groups(rows) -> dict:
+    """Runs by setting (knob, value), the reference left out: the realizations of an RVE size
+    together, the base run being the 300-particle seed 1."""
+    out: dict = {}
     for r in rows:
         if r["label"] == "reference":
             continue
         key = ("particles", str(BASE["rve.particles"])) if r["label"] == "base" else (r["knob"], str(r["value"]))
-        groups.setdefault(key, []).append(r)
-    out = []
-    for (knob, value), rs in groups.items():
-        out.append(dict(knob=knob, value=value, runs=len(rs), completed=all(r["completed"] for r in rs),
-                        curve=float(np.mean([r["curve"] for r in rs])),
-                        eps_q=float(np.mean([r["eps_q"] for r in rs])),
-                        wall=float(np.mean([r["wall"] for r in rs]))))
+        out.setdefault(key, []).append(r)
     return out
+
+
+def realization_spread(rows) -> list[dict]:
+    """Per RVE size with several realizations: the peak's spread and the mean curve error."""
+    out = []
+    for (knob, value), rs in sorted(groups(rows).items(), key=lambda kv: int(kv[0][1])
+                                    if kv[0][0] == "particles" else 0):
+        if knob != "particles" or len(rs) < 2:
+            continue
+        peaks = [r["peak_kpa"] for r in rs]
+        out.append(dict(particles=int(value), realizations=len(rs), mean_peak=float(np.mean(peaks)),
+                        spread=float(np.std(peaks, ddof=1) / np.mean(peaks)),
+                        mean_curve_error=float(np.mean([r["curve"] for r in rs]))))
+    return out
+
+
+def settings(rows) -> list[dict]:
+    """Every setting with its errors and load-step seconds averaged over its runs."""
+    return [dict(knob=knob, value=value, runs=len(rs), completed=all(r["completed"] for r in rs),
+                 curve=float(np.mean([r["curve"] for r in rs])),
+                 eps_q=float(np.mean([r["eps_q"] for r in rs])),
+                 wall=float(np.mean([r["wall"] for r in rs])))
+            for (knob, value), rs in groups(rows).items()]
 
 
 def cheapest_within(rows, tol: float) -> str:

@@ -39,6 +39,15 @@ VARIANTS = [
 ]
 
 
+def first_steps(base, steps: int) -> dict:
+    """Overrides for a benchmark: the scene's first ``steps`` load steps (0: all) with the same
+    increment size, and no figures, VTK or restart checkpoints (not what is measured)."""
+    steps = steps or base.loading.steps
+    return {"loading.steps": steps,
+            "loading.axial_strain": base.loading.axial_strain * steps / base.loading.steps,
+            "outputs.figures": False, "outputs.vtk": False, "outputs.checkpoint_every": 0}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scene", default=str(Path(__file__).parent / "scenes" / "default.toml"))
@@ -50,10 +59,8 @@ def main(argv=None):
                          "run is the reference of the last column, the last the ratio's base)")
     a = ap.parse_args(argv)
     base = load_scene(a.scene)
-    steps = a.steps or base.loading.steps
-    strain = base.loading.axial_strain * steps / base.loading.steps
-    common = {"loading.steps": steps, "loading.axial_strain": strain, "outputs.figures": False,
-              "outputs.vtk": False, "outputs.checkpoint_every": 0}
+    common = first_steps(base, a.steps)
+    steps, strain = common["loading.steps"], common["loading.axial_strain"]
     rows, curves = [], {}
     provide = packing_provider(log=lambda m: None)
     variants = [VARIANTS[k - 1] for k in a.only] if a.only else VARIANTS

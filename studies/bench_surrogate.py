@@ -16,6 +16,7 @@ from pathlib import Path
 from coupled.run import run_scene
 from coupled.scene import load_scene
 from rve_sampling.packing import packing_provider
+from studies.bench_coupled import first_steps
 from studies.compare import compare
 
 
@@ -30,12 +31,7 @@ def main(argv=None) -> int:
     from surrogate import Predictor
     predictor = Predictor.load(a.model)
     predictor.check_schema(SCHEMA_VERSION)   # refused before any DEM runs
-    base = load_scene(a.scene)
-    over = {"outputs.figures": False, "outputs.vtk": False, "outputs.checkpoint_every": 0}
-    if a.steps:
-        over.update({"loading.steps": a.steps,
-                     "loading.axial_strain": base.loading.axial_strain * a.steps / base.loading.steps})
-    sc = load_scene(a.scene, over)
+    sc = load_scene(a.scene, first_steps(load_scene(a.scene), a.steps))
     out = Path(a.out)
     provide = packing_provider(log=lambda m: None)
     for name, pred in (("pure", None), ("surrogate", predictor)):
