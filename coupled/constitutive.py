@@ -1,7 +1,8 @@
 """The constitutive interface between the FEM and whatever answers at its Gauss points.
 
-The FEM (``coupled.fem``) sees only this protocol; a DEM RVE pool, the analytic materials
-in ``coupled.fem.materials`` and, later, a surrogate-assisted pool all implement it.
+The FEM (``coupled.fem``) sees only this interface; the DEM RVE pool (``coupled.pool``), the
+analytic materials of ``coupled.fem.materials`` and the warm-start wrapper
+(``coupled.warm_start``) implement it.
 
 Semantics (one load step, Guo & Zhao 2016 section 2, Fig. 1):
 
@@ -12,25 +13,49 @@ Semantics (one load step, Guo & Zhao 2016 section 2, Fig. 1):
   (rotation included), *always from the committed state*: calling it twice with different
   increments is two independent trials, never an accumulation.
 * ``commit()`` makes the last trial the committed state (after Newton converged).
-* optional ``verify(grad_du) -> Response | None``: a model whose trials are approximate
-  (incremental RVE updates, a surrogate predictor) re-solves the converged increment exactly;
-  the FEM re-checks equilibrium with that response and only it may commit. ``None`` means
-  the last trial already was exact.
+
+:class:`Material` adds the optional parts a run uses, each with a no-op default, so that
+the run loop never probes its material: ``verify`` (a model whose trials are approximate,
+the surrogate warm start, re-solves the converged increment exactly: it may run a DEM round
+and returns that response, or None when the last trial already was exact),
+``plan_diagnostics``, ``save_states`` / ``reload_states`` (restart checkpoints), ``stats``
+and ``close``.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from dataclasses import dataclass, field
+from typing import Mapping, Protocol, runtime_checkable
 
 import numpy as np
 
 
 @dataclass(frozen=True)
+class TrialResult:
+    """One RVE solve of a Newton round, as its worker reports it (one Gauss point)."""
+
+    stress: np.ndarray       # (3, 3) Love stress, eq. 6, Pa
+    tangent: np.ndarray      # (3, 3, 3, 3) eq. 9, Pa
+    dem_steps: int           # DEM steps the solve cost (steps replayed after a restore included)
+    seconds: float           # worker wall seconds (restore, stepping, homogenization)
+    step_seconds: float      # of which DEM stepping
+    worker: int
+    restored: bool = False   # started by restoring the start-of-step state
+    repeated: bool = False   # the same ∇Δu as the point's previous trial: answered, not solved
+
+
+@dataclass(frozen=True)
 class Response:
-    """Stress and tangent at every Gauss point at the end of a trial increment."""
+    """Stress and tangent at every Gauss point at the end of a trial increment.
+
+    ``solves``: the DEM solves behind it, by Gauss point (only the points solved this round;
+    empty for analytic materials). ``used_predictor``: (n,) points whose round a predictor
+    shaped (the solve log stores it); None when no predictor was involved.
+    """
 
     stress: np.ndarray   # (n, 3, 3) Cauchy stress, Pa, tension positive
     tangent: np.ndarray  # (n, 3, 3, 3, 3) dσ_ij / d(∇Δu)_kl, Pa
+    solves: Mapping[int, TrialResult] = field(default_factory=dict)
+    used_predictor: np.ndarray | None = None
 
     def __post_init__(self):
         n = self.stress.shape[0]
@@ -38,6 +63,26 @@ class Response:
             raise ValueError(
                 f"Response shapes must be (n,3,3) and (n,3,3,3,3), got "
                 f"{self.stress.shape} and {self.tangent.shape}")
+
+
+@dataclass(frozen=True)
+class MaterialStats:
+    """What a material's work cost so far (zeros for analytic materials)."""
+
+    solves: int = 0            # DEM solves (repeated trials not counted)
+    dem_steps: int = 0
+    rounds: int = 0            # worker rounds of any kind
+    wall: float = 0.0          # master seconds waiting for rounds
+    worker_wall: float = 0.0   # the busiest worker's command seconds, summed over rounds
+    dem_wall: float = 0.0      # the busiest worker's DEM stepping seconds, summed over rounds
+    restores: int = 0          # RVE restores to the start-of-step state
+    workers: int = 0
+    predictor: dict | None = None   # a warm start's own counters
+
+    @property
+    def transport(self) -> float:
+        """Seconds the master waited beyond the busiest worker (messages, load imbalance)."""
+        return max(0.0, self.wall - self.worker_wall)
 
 
 @runtime_checkable
@@ -58,9 +103,12 @@ class Constitutive(Protocol):
     def commit(self) -> None: ...
 
 
-class CommittedState:
-    """The read side of the protocol for models that keep their committed state in
-    ``self._stress`` (n, 3, 3) and ``self._tangent`` (n, 3, 3, 3, 3)."""
+class Material:
+    """A :class:`Constitutive` with the optional parts a run uses, as no-op defaults.
+
+    Subclasses keep their committed state in ``self._stress`` (n, 3, 3) and
+    ``self._tangent`` (n, 3, 3, 3, 3) and implement ``trial`` and ``commit``.
+    """
 
     _stress: np.ndarray
     _tangent: np.ndarray
@@ -76,3 +124,31 @@ class CommittedState:
     @property
     def tangent(self) -> np.ndarray:
         return self._tangent
+
+    @property
+    def diagnostics(self) -> dict:
+        """Microstructure of the committed state by name, (n, ...) arrays (none here)."""
+        return {}
+
+    def verify(self, grad_du: np.ndarray) -> Response | None:
+        """The exact response at a converged increment, or None: the last trial was exact."""
+        return None
+
+    def plan_diagnostics(self, points: np.ndarray | None) -> None:
+        """Which points the next commit diagnoses (None: all)."""
+
+    def save_states(self, folder) -> None:
+        """Committed states to files in ``folder`` (restart checkpoints)."""
+
+    def reload_states(self, folder) -> None:
+        """Continue from the files of :meth:`save_states`, as a resumed run does."""
+
+    def stats(self) -> MaterialStats:
+        return MaterialStats()
+
+    def close(self) -> None:
+        """Release workers and files."""
+
+
+# the committed-state read side, for models that want only that part
+CommittedState = Material

@@ -1,6 +1,6 @@
 """The run loop of ``femxdem run SCENE.toml``: FEM × DEM load steps, outputs, checkpoints.
 
-One load step (DESIGN.md "One load step"): the top platen moves by its increment, the
+One load step (docs/architecture.md, "The life of one load increment"): the top platen moves by its increment, the
 confining pressure acts on the current lateral faces, Newton iterates on the RVE pool's
 stress and tangent (``coupled.fem.Solver``), and the converged state is committed: geometry,
 RVE states, the solve log, the step's outputs. Every ``checkpoint_every`` steps the whole
@@ -14,7 +14,7 @@ import os
 import shutil
 import socket
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
@@ -23,6 +23,7 @@ import numpy as np
 from .fem import (LinearElastic, Solver, SolverOptions, axial_loading, cube_mesh,
                   cylinder_mesh, platen_bc)
 from .outputs import RunOutputs
+from .log_hook import SolveLog
 from .pool import Assignment, RVEOptions, RVEPool, make_backend, state_file
 from .scene import Scene
 
@@ -118,27 +119,19 @@ class Run:
             from .warm_start import WarmStartPool
             self.model = WarmStartPool(self.model, predictor)
             log("warm start: Newton iterates on the predictor, the DEM verifies every commit")
-        sv = scene.solver
-        self.options = SolverOptions(rtol_force=sv.rtol_force, rtol_disp=sv.rtol_disp,
-                                     criterion=sv.criterion, max_iter=sv.max_iterations,
-                                     max_cuts=sv.max_cuts, anderson=sv.anderson,
-                                     predictor=sv.predictor,
-                                     min_jacobian_ratio=sv.min_jacobian_ratio,
-                                     tangent_floor=sv.tangent_floor)
-        self.progress_state = {"iter": 0}
-        self.solver = Solver(self.spec, self.model, self.bc, self.options,
-                             pressure=scene.loading.confining, progress=self._on_iteration)
         self.solve_log = None
         if scene.outputs.log and scene.material.kind == "dem":
-            from .log_hook import SolveLog
             self.solve_log = SolveLog(
                 self.out / "rve_log.h5", run_id=scene.scene.name, rve_ids=self.rve_ids,
                 diagnostics=scene.diagnostics, attrs={"scene": scene.to_toml()},
                 truncate_to=int(self.state0["log_rows"]) if resume else None)
-            getattr(self.model, "pool", self.model).on_round = self.solve_log
+        self.solver = Solver(self.spec, self.model, self.bc, solver_options(scene),
+                             pressure=scene.loading.confining, observers=[self.solve_log])
         self.outputs = RunOutputs(scene, self.spec, self.out)
         if resume:
-            self._restore_solver(self.state0)
+            self.solver.load_state(self.state0)
+            self.outputs.load_state(self.ckpt)
+            self.log(f"resumed from {self.ckpt} at step {self.solver.step_count}")
 
     # -- material
     def _build_material(self, provide_packing):
@@ -160,28 +153,21 @@ class Run:
         else:
             paths = [files[i][0] for i in index]
         assignments = [Assignment(g, paths[g], rve_ids[g]) for g in range(n)]
-        r = sc.rve
-        options = RVEOptions(steps_per_strain=r.steps_per_strain, min_steps=r.min_steps,
-                             update=r.update, checkpoint_every=r.checkpoint_every,
-                             diagnostics=sc.diagnostics)
         par = sc.parallel
         backend = make_backend(par.backend, par.workers)
-        pids = f" (pids {' '.join(map(str, backend.pids))})" if hasattr(backend, "pids") else ""
-        self.log(f"RVE pool: {n} RVEs of {r.particles} particles on {backend.n_workers} "
-                 f"{backend.name} worker(s){pids}, {par.transport} transport, update={r.update}")
-        pool = RVEPool(assignments, options, backend, transport=par.transport)
-        return pool, rve_ids
+        pids = f" (pids {' '.join(map(str, backend.pids))})" if backend.pids else ""
+        self.log(f"RVE pool: {n} RVEs of {sc.rve.particles} particles on {backend.n_workers} "
+                 f"{backend.name} worker(s){pids}, {par.transport} transport, "
+                 f"update={sc.rve.update}")
+        return RVEPool(assignments, rve_options(sc), backend, transport=par.transport), rve_ids
 
     # -- progress
-    def _on_iteration(self, info):
-        self.progress_state.update(iter=info.iteration, res=info.force_residual)
-
     def _progress(self, rec, n_steps, t_loop):
         el = time.perf_counter() - t_loop
         done = rec.step - self.first_step + 1
         eta = el / max(done, 1) * (n_steps - rec.step)
-        solves = getattr(self.model, "timing", None)
-        rate = f" | {solves.solves / max(el, 1e-9):.1f} RVE solves/s" if solves else ""
+        solves = self.model.stats().solves
+        rate = f" | {solves / max(el, 1e-9):.1f} RVE solves/s" if solves else ""
         sub = f" (sub-step {rec.substep}, {rec.fraction:.3g})" if rec.fraction < 1 else ""
         self.log(f"step {rec.step:4d}/{n_steps}{sub}: eps_a={100 * rec.axial_strain:6.3f}% "
                  f"sigma_a={rec.nominal_axial_stress / 1e3:8.2f} kPa  newton={rec.iterations} "
@@ -199,20 +185,19 @@ class Run:
         if not self.resume:
             self.outputs.initial(self.solver, self.model)
         t_loop = time.perf_counter()
-        timing = getattr(self.model, "timing", None)
-        dem0 = timing.dem_wall if timing else 0.0
+        stats0 = self.model.stats()
         self._pool_in_solver = 0.0   # pool rounds inside the Newton loop (not checkpoints)
         t_solver = 0.0
         t_out = 0.0
         failure = None
-        self._start_step()
+        self._plan_step()
         todo = increments[self.solver.step_count:]
         it = self.solver.run_loading(todo, on_failure="stop")
         while True:
-            t0, p0 = time.perf_counter(), (timing.wall if timing else 0.0)
+            t0, p0 = time.perf_counter(), self.model.stats().wall
             rec = next(it, None)
             t_solver += time.perf_counter() - t0
-            self._pool_in_solver += (timing.wall - p0) if timing else 0.0
+            self._pool_in_solver += self.model.stats().wall - p0
             if rec is None:
                 break
             t1 = time.perf_counter()
@@ -223,13 +208,13 @@ class Run:
             # the last step too: its RVE states are what a report's force chains show
             if rec.completes_step and k and (rec.step % k == 0 or rec.step == ld.steps):
                 self._checkpoint()
-            self._start_step()
+            self._plan_step()
             t_out += time.perf_counter() - t1
         if self.solver.failure is not None:
             failure = str(self.solver.failure)
             self.log(f"run stopped: {failure}")
         loop = time.perf_counter() - t_loop
-        dem_loop = (timing.dem_wall - dem0) if timing else 0.0
+        dem_loop = self.model.stats().dem_wall - stats0.dem_wall
         t2 = time.perf_counter()
         self.outputs.finish(self.solver, self.model)
         t_out += time.perf_counter() - t2
@@ -241,28 +226,20 @@ class Run:
         (self.out / "summary.json").write_text(json.dumps(summary, indent=1))
         if self.solve_log is not None:
             self.solve_log.close()
-        if hasattr(self.model, "close"):
-            self.model.close()
+        self.model.close()
         return summary
 
-    def _start_step(self):
-        if hasattr(self.model, "diagnose"):
-            # diagnostics everywhere only where fields are written; the tracked points always
-            nxt = self.solver.step_count + 1
-            out_step = nxt % self.scene.outputs.every == 0 or nxt == self.scene.loading.steps
-            getattr(self.model, "pool", self.model).diagnose = (None if out_step
-                                                                else self.outputs.tracked)
-        if self.solve_log is not None:
-            self.solve_log.start_step(len(self.solver.records), self.solver.gauss_points(),
-                                      self.model.stress, self.model.tangent)
+    def _plan_step(self):
+        """Diagnostics everywhere only where fields are written; the tracked points always."""
+        nxt = self.solver.step_count + 1
+        out_step = nxt % self.scene.outputs.every == 0 or nxt == self.scene.loading.steps
+        self.model.plan_diagnostics(None if out_step else self.outputs.tracked)
 
     def _summary(self, t_solver, t_out, failure):
         wall = time.perf_counter() - self.t_start
         recs = self.solver.records
-        timing = getattr(self.model, "timing", None)
+        st = self.model.stats()
         log_s = self.solve_log.seconds if self.solve_log else 0.0
-        dem = timing.worker_wall if timing else 0.0
-        transport = timing.transport if timing else 0.0
         fem = max(0.0, t_solver - self._pool_in_solver - log_s)
         return {
             "scene": self.scene.scene.name,
@@ -271,21 +248,20 @@ class Run:
             "steps": self.scene.loading.steps,
             "committed_substeps": len(recs),
             "wall_seconds": wall,
-            "dem_solves": timing.solves if timing else 0,
-            "dem_steps": timing.dem_steps if timing else 0,
+            "dem_solves": st.solves,
+            "dem_steps": st.dem_steps,
             "newton_iterations": [r.iterations for r in recs],
             "trials_total": self.solver.trials_total,
-            "restores": self.model.stats()["restores"] if hasattr(self.model, "stats") else 0,
-            "predictor": {k: v for k, v in self.model.stats().items() if k != "restores"}
-            if hasattr(self.model, "predictor") else None,
+            "restores": st.restores,
+            "predictor": st.predictor,
             "time_breakdown": {
-                "dem": dem, "dem_stepping": timing.dem_wall if timing else 0.0,
-                "fem": fem, "transport": transport, "logging": log_s,
-                "other": max(0.0, wall - dem - fem - transport - log_s)},
+                "dem": st.worker_wall, "dem_stepping": st.dem_wall,
+                "fem": fem, "transport": st.transport, "logging": log_s,
+                "other": max(0.0, wall - st.worker_wall - fem - st.transport - log_s)},
             "peak_axial_stress": max((r.nominal_axial_stress for r in recs), default=0.0),
             "final_axial_strain": recs[-1].axial_strain if recs else 0.0,
             "host": socket.gethostname(),
-            "workers": getattr(getattr(self.model, "backend", None), "n_workers", 0),
+            "workers": st.workers,
         }
 
     # -- checkpoints
@@ -293,17 +269,10 @@ class Run:
         tmp = self.out / "checkpoint.tmp"
         shutil.rmtree(tmp, ignore_errors=True)
         tmp.mkdir()
-        s = self.solver
-        if hasattr(self.model, "save_states"):
-            self.model.save_states(tmp / "rves")
-        np.savez(tmp / "state.npz", u=s.u, grad_acc=s.grad_acc, top_uz=s.top_uz,
-                 pressure=s.pressure, step_count=s.step_count, trials_total=s.trials_total,
-                 stress=self.model.stress, tangent=self.model.tangent, x_geom=s.x_geom,
-                 last_du=(s._last_increment[0] if s._last_increment else np.zeros(0)),
-                 last_dw=(s._last_increment[1] if s._last_increment else 0.0),
-                 log_rows=self.solve_log.rows if self.solve_log else 0,
-                 tangent_floor=(s._floor if s._floor is not None else np.zeros(0)),
-                 records=json.dumps([_record_dict(r) for r in s.records]))
+        self.model.save_states(tmp / "rves")
+        np.savez(tmp / "state.npz", **self.solver.state(), stress=self.model.stress,
+                 tangent=self.model.tangent,
+                 log_rows=self.solve_log.rows if self.solve_log else 0)
         self.outputs.save_state(tmp)
         old = self.out / "checkpoint.old"
         shutil.rmtree(old, ignore_errors=True)
@@ -311,39 +280,30 @@ class Run:
             os.replace(self.ckpt, old)
         os.replace(tmp, self.ckpt)
         shutil.rmtree(old, ignore_errors=True)
-        if hasattr(self.model, "reload_states"):
-            # continue from the files just written, exactly as a resumed run will
-            self.model.reload_states(self.ckpt / "rves")
+        # continue from the files just written, exactly as a resumed run will
+        self.model.reload_states(self.ckpt / "rves")
 
     def _load_checkpoint(self) -> dict:
         with np.load(self.ckpt / "state.npz") as z:
             return {k: z[k] for k in z.files}
 
-    def _restore_solver(self, st):
-        from .fem.newton import StepRecord
-        from .fem.element import volume_geometry
-        s = self.solver
-        s.u = st["u"].copy()
-        s.grad_acc = st["grad_acc"].copy()
-        s.top_uz, s.pressure = float(st["top_uz"]), float(st["pressure"])
-        s.step_count, s.trials_total = int(st["step_count"]), int(st["trials_total"])
-        if s.opt.updated_geometry:  # exactly the committed geometry, not x0 + u re-rounded
-            s.x_geom = st["x_geom"].copy()
-            s.geom = volume_geometry(s.x_geom[self.spec.conn], s.rule)
-        if "tangent_floor" in st and st["tangent_floor"].size:
-            s._floor = st["tangent_floor"].copy()   # from the run's initial tangent
-        if st["last_du"].size:
-            s._last_increment = (st["last_du"].copy(), float(st["last_dw"]))
-        s.records = [StepRecord(**{**d, "reaction_top": np.array(d["reaction_top"])})
-                     for d in json.loads(str(st["records"]))]
-        self.outputs.load_state(self.ckpt)
-        self.log(f"resumed from {self.ckpt} at step {s.step_count}")
+
+def solver_options(scene: Scene) -> SolverOptions:
+    """The Newton options of a scene's [solver] section (validated there)."""
+    sv = scene.solver
+    return SolverOptions(rtol_force=sv.rtol_force, rtol_disp=sv.rtol_disp,
+                         criterion=sv.criterion, max_iter=sv.max_iterations,
+                         max_cuts=sv.max_cuts, anderson=sv.anderson, predictor=sv.predictor,
+                         min_jacobian_ratio=sv.min_jacobian_ratio,
+                         tangent_floor=sv.tangent_floor)
 
 
-def _record_dict(r) -> dict:
-    d = asdict(r)
-    d["reaction_top"] = np.asarray(d["reaction_top"]).tolist()
-    return {k: (float(v) if isinstance(v, np.floating) else v) for k, v in d.items()}
+def rve_options(scene: Scene) -> RVEOptions:
+    """How the RVEs are driven, from the scene's [rve] section (validated there)."""
+    r = scene.rve
+    return RVEOptions(steps_per_strain=r.steps_per_strain, min_steps=r.min_steps,
+                      update=r.update, checkpoint_every=r.checkpoint_every,
+                      diagnostics=scene.diagnostics)
 
 
 def _hms(s: float) -> str:

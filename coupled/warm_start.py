@@ -13,11 +13,12 @@ provides one trained on ``rve_solve`` records.
 """
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Protocol
 
 import numpy as np
 
-from .constitutive import Response
+from .constitutive import Material, MaterialStats, Response
 
 
 class Predictor(Protocol):
@@ -36,7 +37,7 @@ class TangentPredictor:
                 tangent_before, np.ones(len(grad_du), bool))
 
 
-class WarmStartPool:
+class WarmStartPool(Material):
     """``tangent``: the Newton matrix of predictor iterations uses the committed DEM tangent
     ("committed", default: it only steers the iterations, and a learned tangent can be far
     off) or the predicted one ("predicted")."""
@@ -55,12 +56,34 @@ class WarmStartPool:
         self._pure_steps = 0        # back-off: steps left to run as pure DEM
         self.backoff = (2, 4)       # after 2 rejected steps in a row, 4 steps without predictor
 
-    def __getattr__(self, name):    # stress, tangent, diagnostics, timing, close, ...
-        return getattr(self.pool, name)
-
+    # the committed state and the run's services are the pool's
     @property
     def n_points(self) -> int:
         return self.pool.n_points
+
+    @property
+    def stress(self) -> np.ndarray:
+        return self.pool.stress
+
+    @property
+    def tangent(self) -> np.ndarray:
+        return self.pool.tangent
+
+    @property
+    def diagnostics(self) -> dict:
+        return self.pool.diagnostics
+
+    def plan_diagnostics(self, points) -> None:
+        self.pool.plan_diagnostics(points)
+
+    def save_states(self, folder) -> None:
+        self.pool.save_states(folder)
+
+    def reload_states(self, folder) -> None:
+        self.pool.reload_states(folder)
+
+    def close(self) -> None:
+        self.pool.close()
 
     def trial(self, grad_du: np.ndarray) -> Response:
         if self._pure_steps > 0:
@@ -77,10 +100,12 @@ class WarmStartPool:
             np.isfinite(d).reshape(len(d), -1).all(axis=1)
         self.predictions += 1
         self._predicted |= trusted
+        solves = {}
         if not trusted.all():       # the guard: pure DEM where the predictor is unsure
             dem = self.pool.trial(grad_du, points=np.flatnonzero(~trusted))
             s[~trusted], d[~trusted] = dem.stress[~trusted], dem.tangent[~trusted]
-        return Response(s, d)
+            solves = dem.solves
+        return Response(s, d, solves=solves)
 
     def verify(self, grad_du: np.ndarray) -> Response | None:
         """The DEM's answer at the converged increment (None: the trial already was DEM)."""
@@ -89,10 +114,7 @@ class WarmStartPool:
         self.verifications += 1
         self._exact = True
         self._after_verify = -1     # the verifying round itself is not a rejection
-        log = self.pool.on_round
-        if log is not None and hasattr(log, "used_predictor"):
-            log.used_predictor[:] = self._predicted
-        return self.pool.trial(grad_du)
+        return self.pool.trial(grad_du, used_predictor=self._predicted.copy())
 
     def commit(self) -> None:
         """Commit; a predictor whose verifications keep failing is set aside for a while
@@ -110,6 +132,7 @@ class WarmStartPool:
         self._after_verify = None
         self._predicted[:] = False
 
-    def stats(self) -> dict:
-        return {**self.pool.stats(), "predictions": self.predictions,
-                "verifications": self.verifications, "rejections": self.rejections}
+    def stats(self) -> MaterialStats:
+        return replace(self.pool.stats(), predictor={
+            "predictions": self.predictions, "verifications": self.verifications,
+            "rejections": self.rejections})

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from coupled.log_hook import SolveLog
+from coupled.observers import CommitEvent, TrialEvent
 from coupled.pool import Assignment, RVEOptions, RVEPool, make_backend, state_file
 from coupled.scene import (DIAGNOSTIC_FIELDS, SECTIONS as SCENE_SECTIONS, Key, SceneError,
                            validate_table)
@@ -106,16 +107,17 @@ def generate(spec, out: Path, log=print) -> dict:
     rows = SolveLog(out, run_id=d.name, rve_ids=[packing.id] * n, diagnostics=d.diagnostics,
                     attrs={"dataset_spec": json.dumps(spec.data)}, path_ids=np.arange(n),
                     truncate_to=state["rows"] if state else None, with_before=True)
-    pool.on_round = rows
     log(f"dataset {d.name}: {n} paths x {d.increments} increments on {backend.n_workers} "
         f"{backend.name} worker(s), from increment {start}")
     t0 = time.perf_counter()
     try:
         for k in range(start, d.increments):
-            rows.start_step(k, np.full((n, 3), np.nan), pool.stress, pool.tangent,
-                            before=pool.diagnostics)
-            pool.trial(increments[:, k])
+            before = (pool.stress, pool.tangent, pool.diagnostics)
+            response = pool.trial(increments[:, k])
+            rows.on_trial(TrialEvent(k, 0, increments[:, k], response, *before[:2],
+                                     np.full((n, 3), np.nan), before[2]))
             pool.commit()
+            rows.on_commit(CommitEvent(k, pool.diagnostics))
             done = k + 1
             el = time.perf_counter() - t0
             rate = (done - start) * n / max(el, 1e-9)

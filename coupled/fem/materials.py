@@ -1,4 +1,4 @@
-"""Analytic Gauss-point materials implementing ``coupled.constitutive.Constitutive``.
+"""Analytic Gauss-point materials implementing ``coupled.constitutive.Material``.
 
 They exist to verify the FEM (patch tests, closed forms, Newton convergence); the DEM RVE
 pool is the production material.  Both share one incremental, objective update over the
@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from coupled.constitutive import CommittedState, Response
+from coupled.constitutive import Material, Response
 
 I3 = np.eye(3)
 _EPS = np.array([[[0, 0, 0], [0, 0, 1], [0, -1, 0]], [[0, 0, -1], [0, 0, 0], [1, 0, 0]],
@@ -49,7 +49,7 @@ def _axial(A: np.ndarray) -> np.ndarray:
     return -0.5 * np.einsum("ijk,...ij->...k", _EPS, A)
 
 
-class IncrementalMaterial(CommittedState):
+class IncrementalMaterial(Material):
     """Shared objective incremental update; subclasses give Δσ(ε) and dΔσ/dε.
 
     Subclasses implement ``_increment(eps) -> (dsig (n,3,3), C (n,3,3,3,3))`` where eps is
@@ -64,7 +64,7 @@ class IncrementalMaterial(CommittedState):
         self._tangent = self._evaluate(np.zeros((self._n, 3, 3)))[1]
         self._pending = None
 
-    # ---- protocol (n_points, stress, tangent from CommittedState) ------------------------
+    # ---- protocol (n_points, stress, tangent from Material) ------------------------
     def trial(self, grad_du: np.ndarray) -> Response:
         H = np.asarray(grad_du, float)
         if H.shape != (self._n, 3, 3):

@@ -24,13 +24,15 @@ verification): everything on the reference configuration.
 """
 from __future__ import annotations
 
+import json
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from typing import Callable, Iterable, Iterator
 
 import numpy as np
 import scipy.sparse.linalg as sla
 
+from ..observers import CommitEvent, Observer, Observers, TrialEvent
 from .assembly import Assembler
 from .boundary import BoundaryConditions
 from .element import HexS2Rule, jacobian_quality, volume_geometry
@@ -208,6 +210,23 @@ class _Trial:
     disp_hist: list = field(default_factory=list)
 
 
+@dataclass
+class _Residual:
+    R: np.ndarray           # f_ext − f_int, all DOFs
+    rf: float               # relative force residual
+    r_abs: float            # ||R_free||
+    geom: object            # the trial geometry
+    reaction: np.ndarray    # f_int − f_ext
+
+
+@dataclass
+class _Outcome:
+    trial: _Trial | None    # the converged trial, or None
+    H: np.ndarray | None    # the last increment evaluated
+    force_hist: list
+    reason: str = ""
+
+
 # ---- solver ----------------------------------------------------------------------------
 class Solver:
     """Quasi-static FEM driver on one specimen with one constitutive model.
@@ -217,17 +236,25 @@ class Solver:
     pressure: confining pressure already acting at the start (Pa, compression positive);
     the initial state should be in equilibrium with it (e.g. initial stress −p0 I).
     progress: optional callable(IterationInfo).
+    observers: :class:`coupled.observers.Observer` instances told of every iteration, trial
+    and commit (the solve log, progress).
     """
 
     def __init__(self, specimen: Specimen, model, bc: BoundaryConditions,
                  options: SolverOptions | None = None, rule: HexS2Rule | None = None,
-                 pressure: float = 0.0, progress: Callable[[IterationInfo], None] | None = None):
+                 pressure: float = 0.0, progress: Callable[[IterationInfo], None] | None = None,
+                 observers: Iterable[Observer] = ()):
         self.spec = specimen
         self.model = model
         self.bc = bc
         self.opt = options or SolverOptions()
         self.rule = rule or HexS2Rule()
         self.progress = progress
+        self.observers = Observers(observers)
+        # a plain Constitutive has no verify: its trials are exact
+        self._verify = getattr(model, "verify", lambda grad_du: None)
+        self._step_trials = 0       # trials of the current (sub)step, failed attempts included
+        self._step_xyz = None       # its Gauss point coordinates at the start
         self.n_qp = self.rule.n_qp
         self.n_gauss = specimen.n_elements * self.n_qp
         if model.n_points != self.n_gauss:
@@ -335,7 +362,48 @@ class Solver:
         return {"force": f_ok, "disp": d_ok, "both": f_ok and d_ok, "either": f_ok or d_ok}[o.criterion]
 
     def _attempt(self, dw: float, p_end: float, step: int, substep: int, frac: float) -> _Trial:
-        """Newton iterations for one (sub)increment from the committed state; no commit."""
+        """Newton iterations for one (sub)increment from the committed state; no commit.
+
+        A model whose trials are approximate (a surrogate warm start) answers ``verify`` at
+        the end of an attempt with the exact response at its last increment (a DEM round;
+        None: the trials already were exact). A converged attempt commits only if equilibrium
+        holds with that response; a rejected or failed one is redone from the start, as a
+        run without the approximate model would (same start, same budget), since the model
+        now answers exactly.
+        """
+        while True:
+            out = self._iterate(dw, p_end, step, substep, frac)
+            exact = self._verify(out.H)          # may run a DEM round
+            if exact is None:
+                if out.trial is None:
+                    raise NotConverged(out.force_hist, out.reason)
+                return out.trial
+            if out.trial is not None:
+                checked = self._recheck(out, exact, step)
+                if checked is not None:
+                    return checked
+
+    def _evaluate(self, H, resp, x_t, p_end, step, force_hist, disp_hist, rd):
+        """Residual of a trial response on its geometry; records the iteration."""
+        asm, upd = self.asm, self.opt.updated_geometry
+        self._observe_trial(step, H, resp)
+        bad = ~(np.isfinite(resp.stress).all(axis=(1, 2))
+                & np.isfinite(resp.tangent).reshape(self.n_gauss, -1).all(axis=1))
+        if bad.any():
+            raise NonFiniteResponse(np.flatnonzero(bad), n_qp=self.n_qp)
+        geom_t = volume_geometry(x_t[self.spec.conn], self.rule) if upd else self.geom
+        f_ext = self._external(x_t, p_end)
+        f_int = asm.internal_force(geom_t, resp.stress)
+        R = f_ext - f_int
+        r_abs = float(np.linalg.norm(R[asm.free_dofs]))
+        ref = max(float(np.linalg.norm(R[self.bc.dirichlet_dofs])), float(np.linalg.norm(f_ext)))
+        rf = r_abs / ref if ref > 0 else (0.0 if r_abs == 0 else np.inf)
+        force_hist.append(rf)
+        disp_hist.append(rd)
+        return _Residual(R, rf, r_abs, geom_t, f_int - f_ext)
+
+    def _iterate(self, dw: float, p_end: float, step: int, substep: int, frac: float) -> _Outcome:
+        """One Newton attempt: the trial that converged, or None with the reason."""
         o, asm, t0 = self.opt, self.asm, time.perf_counter()
         upd = o.updated_geometry
         x_n = self.x if upd else self.x0
@@ -356,7 +424,7 @@ class Solver:
         rd = 1.0
         fh, dh = [], []
         xs, fs = [], []  # Anderson history: iterates and their Newton steps (free DOFs)
-        verify = getattr(self.model, "verify", None)
+        H = None
         for k in range(1, o.max_iter + 1):
             U = du.reshape(-1, 3)
             x_t = x_n + U if upd else x_n
@@ -364,64 +432,53 @@ class Solver:
             self._check_geometry(x_t, H)
             resp = self.model.trial(H)
             self.trials_total += 1
-            bad = ~(np.isfinite(resp.stress).all(axis=(1, 2))
-                    & np.isfinite(resp.tangent).reshape(self.n_gauss, -1).all(axis=1))
-            if bad.any():
-                raise NonFiniteResponse(np.flatnonzero(bad), n_qp=self.n_qp)
-            geom_t = volume_geometry(x_t[self.spec.conn], self.rule) if upd else self.geom
-            f_ext = self._external(x_t, p_end)
-            f_int = asm.internal_force(geom_t, resp.stress)
-            R = f_ext - f_int
-            r_abs = float(np.linalg.norm(R[asm.free_dofs]))
-            ref = max(float(np.linalg.norm(R[D])), float(np.linalg.norm(f_ext)))
-            rf = r_abs / ref if ref > 0 else (0.0 if r_abs == 0 else np.inf)
-            fh.append(rf)
-            dh.append(rd)
+            res = self._evaluate(H, resp, x_t, p_end, step, fh, dh, rd)
+            info = IterationInfo(step, substep, frac, k, res.rf, rd, time.perf_counter() - t0)
             if self.progress is not None:
-                self.progress(IterationInfo(step, substep, frac, k, rf, rd,
-                                            time.perf_counter() - t0))
-            if self._converged(rf, rd, r_abs):
-                # a model whose trials are approximate (incremental RVE updates, a surrogate)
-                # re-solves the converged increment exactly; only that response may commit
-                exact = verify(H) if verify is not None else None
-                if exact is None:
-                    return _Trial(U.copy(), H, geom_t, x_t, f_int - f_ext, self.top_uz + dw,
-                                  p_end, fh, dh)
-                resp = exact
-                self.trials_total += 1
-                f_int = asm.internal_force(geom_t, resp.stress)
-                R = f_ext - f_int
-                r_abs = float(np.linalg.norm(R[asm.free_dofs]))
-                rf = r_abs / ref if ref > 0 else (0.0 if r_abs == 0 else np.inf)
-                fh.append(rf)
-                dh.append(rd)
-                if self._converged(rf, rd, r_abs):
-                    return _Trial(U.copy(), H, geom_t, x_t, f_int - f_ext, self.top_uz + dw,
-                                  p_end, fh, dh)
-                # rejected: the model now answers exactly; redo the attempt from the start,
-                # as a run without the approximate model would (same start, same budget)
-                return self._attempt(dw, p_end, step, substep, frac)
-            if not np.isfinite(rf) or rf > o.divergence:
-                if verify is not None and verify(H) is not None:
-                    return self._attempt(dw, p_end, step, substep, frac)  # approximate model
-                raise NotConverged(fh, "diverged")
+                self.progress(info)
+            self.observers.on_iteration(info)
+            trial = _Trial(U.copy(), H, res.geom, x_t, res.reaction, self.top_uz + dw, p_end,
+                           fh, dh)
+            if self._converged(res.rf, rd, res.r_abs):
+                return _Outcome(trial, H, fh)
+            if not np.isfinite(res.rf) or res.rf > o.divergence:
+                return _Outcome(None, H, fh, "diverged")
             if k == o.max_iter:
                 break
-            K, _ = asm.stiffness(geom_t, self._newton_tangent(resp.tangent),
+            K, _ = asm.stiffness(res.geom, self._newton_tangent(resp.tangent),
                                  x_t if (upd and o.pressure_stiffness) else None, p_end)
-            delta = self._solve(K, R[asm.free_dofs])
+            delta = self._solve(K, res.R[asm.free_dofs])
             if o.anderson > 0:
                 delta = _anderson(xs, fs, du[asm.free_dofs], delta, o.anderson)
             du[asm.free_dofs] += delta
             nu = np.linalg.norm(du)
             rd = float(np.linalg.norm(delta) / nu) if nu > 0 else 0.0
-        # an approximate model that did not converge gives way to the exact one before a cut
-        if verify is not None and verify(H) is not None:
-            return self._attempt(dw, p_end, step, substep, frac)
-        raise NotConverged(fh)
+        return _Outcome(None, H, fh, "maximum iterations reached")
+
+    def _recheck(self, out: _Outcome, exact, step) -> _Trial | None:
+        """Equilibrium at the converged increment with the exact response, or None."""
+        tr = out.trial
+        self.trials_total += 1
+        rd = tr.disp_hist[-1]
+        res = self._evaluate(tr.H, exact, tr.x, tr.pressure, step, tr.force_hist, tr.disp_hist, rd)
+        if not self._converged(res.rf, rd, res.r_abs):
+            return None
+        return _Trial(tr.du, tr.H, res.geom, tr.x, res.reaction, tr.top_uz, tr.pressure,
+                      tr.force_hist, tr.disp_hist)
+
+    def _observe_trial(self, step, H, resp) -> None:
+        if self._step_xyz is None:
+            self._step_xyz = self.gauss_points()
+        self.observers.on_trial(TrialEvent(
+            len(self.records), self._step_trials, H, resp, self.model.stress,
+            self.model.tangent, self._step_xyz))
+        self._step_trials += 1
 
     def _commit(self, tr: _Trial, step, substep, frac, cuts, t0) -> StepRecord:
         self.model.commit()
+        self.observers.on_commit(CommitEvent(len(self.records),
+                                             getattr(self.model, "diagnostics", {})))
+        self._step_trials, self._step_xyz = 0, None
         self._last_increment = (tr.du.reshape(-1).copy(), tr.top_uz - self.top_uz)
         if self.opt.updated_geometry:
             self.x_geom = tr.x  # the coordinates self.geom was computed on (for restarts)
@@ -440,6 +497,34 @@ class Solver:
                          time.perf_counter() - t0, self.trials_total)
         self.records.append(rec)
         return rec
+
+    # ---- restart checkpoints ---------------------------------------------------------------
+    def state(self) -> dict:
+        """The committed state as arrays (``np.savez``-able): what :meth:`load_state` needs to
+        continue exactly as an uninterrupted run (the material keeps its own)."""
+        last = self._last_increment
+        return dict(u=self.u, grad_acc=self.grad_acc, top_uz=self.top_uz, pressure=self.pressure,
+                    step_count=self.step_count, trials_total=self.trials_total,
+                    x_geom=self.x_geom,
+                    last_du=last[0] if last else np.zeros(0), last_dw=last[1] if last else 0.0,
+                    tangent_floor=self._floor if self._floor is not None else np.zeros(0),
+                    records=json.dumps([_record_dict(r) for r in self.records]))
+
+    def load_state(self, st: dict) -> None:
+        """Continue from :meth:`state` (arrays as ``np.load`` gives them back)."""
+        self.u = st["u"].copy()
+        self.grad_acc = st["grad_acc"].copy()
+        self.top_uz, self.pressure = float(st["top_uz"]), float(st["pressure"])
+        self.step_count, self.trials_total = int(st["step_count"]), int(st["trials_total"])
+        if self.opt.updated_geometry:  # exactly the committed geometry, not x0 + u re-rounded
+            self.x_geom = st["x_geom"].copy()
+            self.geom = volume_geometry(self.x_geom[self.spec.conn], self.rule)
+        if "tangent_floor" in st and st["tangent_floor"].size:
+            self._floor = st["tangent_floor"].copy()   # from the run's initial tangent
+        if st["last_du"].size:
+            self._last_increment = (st["last_du"].copy(), float(st["last_dw"]))
+        self.records = [StepRecord(**{**d, "reaction_top": np.array(d["reaction_top"])})
+                        for d in json.loads(str(st["records"]))]
 
     # ---- drivers -------------------------------------------------------------------------
     def solve_step(self, inc: Increment) -> list[StepRecord]:
@@ -511,3 +596,9 @@ def _anderson(xs: list, fs: list, x: np.ndarray, f: np.ndarray, depth: int) -> n
     dX = np.diff(np.array(xs), axis=0).T
     gamma, *_ = np.linalg.lstsq(dF, f, rcond=None)
     return f - (dX + dF) @ gamma
+
+
+def _record_dict(r: StepRecord) -> dict:
+    d = asdict(r)
+    d["reaction_top"] = np.asarray(d["reaction_top"]).tolist()
+    return {k: (float(v) if isinstance(v, np.floating) else v) for k, v in d.items()}
