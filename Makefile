@@ -8,13 +8,17 @@ SUDO  := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 SCENE ?= studies/scenes/default.toml
 OUT   ?= runs/default
 
-.PHONY: run test install system bench clean-venv
+.PHONY: run test test-fast install system bench clean-venv
 
 run: $(STAMP)
 	$(VENV)/bin/femxdem run $(SCENE) --out $(OUT)
 
 test: $(STAMP)
 	$(PY) -m pytest -q $(PYTEST_ARGS)
+
+# what needs no DEM, no MPI and no long run: the FEM, scenes, schema, layering (< 1 min)
+test-fast: $(STAMP)
+	$(PY) -m pytest -q -m "not requires_yade and not requires_mpi and not slow" $(PYTEST_ARGS)
 
 install: $(STAMP)
 
@@ -33,7 +37,7 @@ $(STAMP): pyproject.toml | $(PY)
 	$(MAKE) system
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q torch==2.13.0
-	$(PY) -m pip install -q -e '.[dev]'
+	$(PY) -m pip install -q -e '.[dev,surrogate]'
 	touch $(STAMP)
 
 bench: $(STAMP)

@@ -2,7 +2,7 @@
 
 A packing is defined by a :class:`PackingSpec` (particles, size distribution, contact model,
 targets, seed). :func:`prepare_packing` returns a cached :class:`Packing` when one exists for
-the same spec, otherwise it consolidates (``coupled.dem.engine.consolidate``), searching the
+the same spec, otherwise it consolidates (``coupled.dem.consolidation.consolidate``), searching the
 consolidation friction that gives e₀ (frictionless → densest; frictional → looser), checks the
 acceptance criteria and stores the result atomically.
 """
@@ -19,11 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
-from coupled.dem.engine import ContactModel, consolidate
+from coupled.dem.consolidation import consolidate
+from coupled.dem.contact_model import ContactModel
+from coupled.scene import SceneError, check_value, psd_problem, radius_order_problem
 
 PACKING_FORMAT = 1  # bump when the consolidation procedure changes what a spec produces
-VOID_RATIO_RANGE = (0.35, 1.2)
-DISTRIBUTIONS = ("uniform", "psd")
 
 
 @dataclass(frozen=True)
@@ -45,35 +45,16 @@ class PackingSpec:
     strain_rate: float = 0.2           # consolidation strain rate of the cell, 1/s
 
     def __post_init__(self):
-        n = self.n_particles
-        if not isinstance(n, (int, np.integer)) or isinstance(n, bool) or n < 10:
-            raise ValueError(f"rve.particles must be an integer >= 10, got {n!r}")
-        lo, hi = VOID_RATIO_RANGE
-        if not (isinstance(self.void_ratio, (int, float)) and lo <= self.void_ratio <= hi):
-            raise ValueError(f"rve.void_ratio must be in [{lo}, {hi}] (dense ~0.53, loose ~0.71), "
-                             f"got {self.void_ratio!r}")
-        _positive("rve.pressure", self.pressure)
-        if not isinstance(self.seed, (int, np.integer)) or isinstance(self.seed, bool) or self.seed < 0:
-            raise ValueError(f"rve.seed must be an integer >= 0, got {self.seed!r}")
-        if self.distribution not in DISTRIBUTIONS:
-            raise ValueError(f"rve.distribution must be one of {list(DISTRIBUTIONS)}, "
-                             f"got {self.distribution!r}")
+        # the [rve] keys' own checks (coupled.scene), with the scene's words and bounds
+        for field_name, key in _SCENE_KEYS.items():
+            _check_rve_key(key, getattr(self, field_name))
         if self.distribution == "uniform":
-            _positive("rve.radius_min", self.radius_min)
-            _positive("rve.radius_max", self.radius_max)
-            if self.radius_min > self.radius_max:
-                raise ValueError(f"rve.radius_min ({self.radius_min}) must be <= rve.radius_max "
-                                 f"({self.radius_max})")
+            _check_rve_key("radius_min", self.radius_min)
+            _check_rve_key("radius_max", self.radius_max)
+            _refuse("radius_min", radius_order_problem(self.radius_min, self.radius_max))
         else:
-            pts = np.asarray(self.psd, float)
-            if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 2:
-                raise ValueError("rve.psd must be a list of at least two [radius, cumulative "
-                                 "fraction] pairs")
-            if np.any(pts[:, 0] <= 0) or np.any(np.diff(pts[:, 0]) <= 0):
-                raise ValueError("rve.psd radii must be > 0 and increasing")
-            if np.any(np.diff(pts[:, 1]) < 0) or pts[0, 1] != 0.0 or pts[-1, 1] != 1.0:
-                raise ValueError("rve.psd fractions must rise from 0 to 1")
-        for name in ("void_ratio_tol", "pressure_tol", "unbalanced_tol", "strain_rate"):
+            _refuse("psd", psd_problem(self.psd))
+        for name in ("pressure_tol", "unbalanced_tol", "strain_rate"):  # not scene keys
             _positive(f"rve.{name}", getattr(self, name))
 
     def radii(self) -> np.ndarray:
@@ -92,6 +73,20 @@ class PackingSpec:
         d["format"] = PACKING_FORMAT
         blob = json.dumps(d, sort_keys=True, default=list).encode()
         return hashlib.sha256(blob).hexdigest()[:20]
+
+
+# PackingSpec field -> the [rve] scene key that declares its type and bounds
+_SCENE_KEYS = {"n_particles": "particles", "void_ratio": "void_ratio", "pressure": "pressure",
+               "seed": "seed", "distribution": "distribution", "void_ratio_tol": "void_ratio_tol"}
+
+
+def _check_rve_key(key, value):
+    check_value("rve", key, value, what="packing", label=f"rve.{key}")
+
+
+def _refuse(key, problem):
+    if problem:
+        raise SceneError(f"packing: rve.{key} {problem}")
 
 
 def _positive(name, value):

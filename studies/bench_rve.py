@@ -1,4 +1,5 @@
-"""Benchmark of the RVE engine: DEM steps/s, particle-steps/s, checkpoint and restore cost.
+"""Benchmark of the RVE engine: DEM steps/s, particle-steps/s, checkpoint and restore cost,
+and what a packing request served from the cache costs.
 
     .venv/bin/python studies/bench_rve.py [--sizes 100,300,1000] [--steps 2000]
 
@@ -16,7 +17,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from coupled.dem.engine import RVE  # noqa: E402
+from coupled.dem.rve import RVE  # noqa: E402
 from rve_sampling.packing import PackingSpec, prepare_packing  # noqa: E402
 
 
@@ -37,6 +38,7 @@ def dense_void_ratio(n: int) -> float:
 def bench(n: int, steps: int, repeats: int) -> dict:
     packing = prepare_packing(PackingSpec(n_particles=n, void_ratio=dense_void_ratio(n), seed=1),
                               log=lambda m: print("   ", m, flush=True))
+    t_cached = timed(lambda: prepare_packing(packing.spec), repeats)  # no DEM: the cache
     rve = RVE(packing.path)
     contacts = len(rve.contacts())
     g = np.zeros((3, 3))
@@ -53,7 +55,8 @@ def bench(n: int, steps: int, repeats: int) -> dict:
     return dict(n=n, contacts=contacts, steps_s=1 / t_step, particle_steps_s=n / t_step,
                 step_ms=1e3 * t_step, solve_s=t_solve, ckpt_ms=1e3 * t_ckpt,
                 restore_ms=1e3 * t_restore, first_step_ms=1e3 * t_first,
-                bytes_roundtrip_ms=1e3 * t_bytes, stress_tangent_ms=1e3 * t_st)
+                bytes_roundtrip_ms=1e3 * t_bytes, stress_tangent_ms=1e3 * t_st,
+                cached_packing_ms=1e3 * t_cached)
 
 
 def main(argv=None):
@@ -65,14 +68,14 @@ def main(argv=None):
     rows = [bench(int(n), a.steps, a.repeats) for n in a.sizes.split(",")]
     hdr = ("particles", "contacts", "DEM steps/s", "particle-steps/s", "ms/step",
            "checkpoint ms", "restore ms", "1st step after restore ms",
-           "serialize+load ms", "stress+tangent ms")
+           "serialize+load ms", "stress+tangent ms", "cached packing ms")
     print("\n| " + " | ".join(hdr) + " |")
     print("|" + "---|" * len(hdr))
     for r in rows:
         print(f"| {r['n']} | {r['contacts']} | {r['steps_s']:.0f} | {r['particle_steps_s']:.3g} | "
               f"{r['step_ms']:.3f} | {r['ckpt_ms']:.1f} | {r['restore_ms']:.1f} | "
               f"{r['first_step_ms']:.1f} | {r['bytes_roundtrip_ms']:.1f} | "
-              f"{r['stress_tangent_ms']:.2f} |")
+              f"{r['stress_tangent_ms']:.2f} | {r['cached_packing_ms']:.1f} |")
     print(f"\nmedian of {a.repeats} repeats, {a.steps} steps per timing, one core")
 
 

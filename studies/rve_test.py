@@ -11,9 +11,10 @@ from pathlib import Path
 
 import numpy as np
 
-from coupled.dem.element_tests import ElementTest, deviator_signed, run_element_test
-from coupled.dem.engine import RVE
+from coupled.dem.element_tests import ElementTest, run_element_test
+from coupled.dem.rve import RVE
 from data_schema import history_dataset
+from data_schema.invariants import axial_deviator
 from rve_sampling.packing import PackingSpec, prepare_packing
 
 from .plotting import figure, save
@@ -50,7 +51,7 @@ def run_rve_test(spec: PackingSpec, test: ElementTest, out: Path, diagnostics=()
     plot_history(ds, out / "rve_test.png", title=f"RVE {test.path.upper()}, "
                  f"{spec.n_particles} particles, e0={packing.void_ratio:.3f}")
     summary = {"path": test.path, "peak_q": float(np.max(ds.q)),
-               "deviator_extreme": float(_extreme(deviator_signed(ds.stress.values), test.path)),
+               "deviator_extreme": float(_extreme(axial_deviator(ds.stress.values), test.path)),
                "final_volumetric_strain": float(ds.volumetric_strain[-1]),
                "dem_steps": int(hist["dem_steps"][-1]), "seconds": time.perf_counter() - t0}
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
@@ -71,7 +72,7 @@ def plot_history(ds, path, title="", label=None):
     """q (σ_a − σ_r for extension) and ε_v against ε_a, compression positive."""
     fig, (a1, a2) = figure(2)
     ea = 100 * ds.axial_strain.values
-    dev = deviator_signed(ds.stress.values) / 1e3
+    dev = axial_deviator(ds.stress.values) / 1e3
     a1.plot(ea, dev, lw=1.2, label=label)
     a1.axhline(0, color="k", lw=0.5)
     a1.set_xlabel("axial strain ε_a (%)")

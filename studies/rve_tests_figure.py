@@ -8,7 +8,7 @@ import argparse
 from pathlib import Path
 
 from coupled.dem.element_tests import ElementTest, run_element_test
-from coupled.dem.engine import RVE
+from coupled.dem.rve import RVE
 from rve_sampling.packing import PackingSpec, prepare_packing
 from studies.plotting import figure, save
 

@@ -49,7 +49,7 @@ def compare(*, spe=1e5, steps=10, strain=0.01, update="restore", particles=300, 
     """Coupled single element vs pure RVE: mean/max |Δq| and peaks, relative to the RVE peak."""
     import xarray as xr
     from coupled.dem.element_tests import ElementTest, run_element_test
-    from coupled.dem.engine import RVE
+    from coupled.dem.rve import RVE
     from coupled.run import run_scene
     from coupled.scene import scene_from_text
     from rve_sampling.packing import packing_provider, prepare_packing, spec_from_section

@@ -1,4 +1,9 @@
-"""Shared fixtures: real YADE packings (small), prepared once per test session."""
+"""Shared fixtures: real YADE packings (small), prepared once per test session.
+
+Markers (``make test-fast`` runs ``-m "not requires_yade and not requires_mpi and not slow"``):
+``requires_yade`` (the DEM: set on every test that uses a packing fixture or a module that
+declares it), ``requires_mpi`` (mpirun), ``requires_torch``, ``slow`` (over ~30 s).
+"""
 from __future__ import annotations
 
 import os
@@ -7,6 +12,23 @@ from pathlib import Path
 import pytest
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+YADE_FIXTURES = {"packing_cache", "dense300", "dense100"}
+
+
+def pytest_configure(config):
+    for name, what in [("requires_yade", "runs YADE (the DEM)"),
+                       ("requires_mpi", "starts mpirun"),
+                       ("requires_torch", "imports torch"),
+                       ("slow", "takes more than ~30 s")]:
+        config.addinivalue_line("markers", f"{name}: {what}")
+
+
+def pytest_collection_modifyitems(config, items):
+    """A test that uses a packing fixture needs YADE, whether or not it says so."""
+    for item in items:
+        if YADE_FIXTURES & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.requires_yade)
 
 
 @pytest.fixture(scope="session")

@@ -57,15 +57,21 @@ def femxdem(*args, mpi_ranks=0, timeout=900):
     return r.stdout
 
 
-def results(run_dir):
+# provenance that differs between two runs of the same numbers
+VOLATILE_ATTRS = ("created", "host", "wall_seconds", "femxdem_version")
+
+
+def results(run_dir) -> xr.Dataset:
     with xr.open_dataset(Path(run_dir) / "results.nc", engine="h5netcdf") as ds:
-        return {k: ds[k].values for k in ds.data_vars}
+        ds = ds.load()
+    for k in VOLATILE_ATTRS:
+        ds.attrs.pop(k, None)
+    return ds
 
 
-def assert_same_numbers(a, b):
-    assert a.keys() == b.keys()
-    for k in a:
-        assert np.array_equal(a[k], b[k], equal_nan=True), k
+def assert_same_numbers(a: xr.Dataset, b: xr.Dataset):
+    """The same results: every variable, coordinate, dimension and attribute."""
+    xr.testing.assert_identical(a, b)
 
 
 @pytest.fixture(scope="module")
@@ -73,7 +79,7 @@ def reference(tmp_path_factory, packing_cache):
     """The small scene on 2 local worker processes."""
     d = tmp_path_factory.mktemp("ref")
     out = femxdem("run", scene(d), "--out", d / "run")
-    assert "3 committed steps" in out or "committed steps" in out
+    assert "3 committed steps" in out, out
     return d / "run"
 
 
@@ -82,8 +88,15 @@ def test_results_and_outputs_of_a_run(reference):
     assert r["axial_strain"][-1] == pytest.approx(0.006)
     assert np.all(r["axial_stress"][1:] > 1.2e5)      # CTC loads the top beyond p0
     assert r["field_stress"].shape[1:] == (16, 3, 3)  # 2 elements x 8 Gauss points
-    for f in ("rve_log.h5", "summary.json", "vtk/step_00003.vtu", "scene.toml"):
-        assert (reference / f).exists(), f
+    # the VTK of the last step holds the mesh (20-node hexahedra) and that step's fields
+    import meshio
+    m = meshio.read(reference / "vtk" / "step_00003.vtu")
+    assert m.points.shape == (r["node_displacement"].shape[1], 3)
+    assert sum(len(c.data) for c in m.cells) == 2
+    np.testing.assert_allclose(m.point_data["displacement"], r["node_displacement"][-1])
+    # the run folder keeps the scene it ran, as the scene parser reads it back
+    from coupled.scene import load_scene
+    assert load_scene(reference / "scene.toml").to_toml() == (reference / "scene.toml").read_text()
     import json
     s = json.loads((reference / "summary.json").read_text())
     assert s["completed"] and s["dem_solves"] > 0 and s["dem_steps"] > 0
@@ -91,8 +104,9 @@ def test_results_and_outputs_of_a_run(reference):
     assert len(s["newton_iterations"]) == s["committed_substeps"]
 
 
-@pytest.mark.parametrize("backend,workers,ranks", [("serial", 1, 0), ("local", 1, 0),
-                                                   ("mpi", 0, 3)])
+@pytest.mark.parametrize("backend,workers,ranks", [
+    ("serial", 1, 0), ("local", 1, 0),
+    pytest.param("mpi", 0, 3, marks=pytest.mark.requires_mpi)])
 def test_same_numbers_for_any_backend_and_worker_count(reference, tmp_path, backend, workers,
                                                        ranks):
     out = tmp_path / "run"
@@ -168,6 +182,7 @@ def test_bad_scene_is_refused_before_any_dem(tmp_path):
     assert not (tmp_path / "o" / "rve_log.h5").exists()
 
 
+@pytest.mark.slow
 def test_single_element_follows_the_pure_rve_test(packing_cache, tmp_path):
     """One element, smooth platens, all RVEs the same packing: a homogeneous CTC whose
     Gauss points must follow the pure-DEM drained CTC of that packing (Fig. 6 open circles),

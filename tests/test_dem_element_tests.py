@@ -9,8 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from coupled.dem.element_tests import ElementTest, deviator_signed, run_element_test
-from coupled.dem.engine import RVE
+from coupled.dem.element_tests import ElementTest, run_element_test
+from coupled.dem.rve import RVE
+from data_schema.invariants import axial_deviator, mean_stress
 
 
 def smooth(x, ea, width=0.005):
@@ -36,7 +37,7 @@ def test_ctc_peaks_softens_and_dilates(histories):
     assert ea[-1] == pytest.approx(0.08, abs=2e-4)
     lateral = -h["stress"][:, :2, :2].diagonal(axis1=1, axis2=2)
     assert np.abs(lateral - 1e5).max() < 0.08e5  # the servo holds the confining pressure
-    dev, e = smooth(deviator_signed(h["stress"]), ea)
+    dev, e = smooth(axial_deviator(h["stress"]), ea)
     peak = dev[e < 0.05].max()
     residual = dev[e > 0.07].mean()
     assert peak > 1.5e5 and residual < 0.87 * peak, (peak, residual)
@@ -49,7 +50,7 @@ def test_cte_falls_to_an_extension_minimum(histories):
     h = histories["cte"]
     ea = h["axial_strain"]
     assert ea[-1] == pytest.approx(-0.08, abs=2e-4)
-    dev = deviator_signed(h["stress"])
+    dev = axial_deviator(h["stress"])
     i = int(np.argmin(dev))
     assert dev[i] < -0.5e5                    # σ_a falls well below the confining 100 kPa
     assert abs(ea[i]) < 0.05 and -h["stress"][i, 2, 2] > 0  # but stays compressive
@@ -60,16 +61,15 @@ def test_pbc_keeps_plane_strain_and_peaks_above_ctc(histories):
     h = histories["pbc"]
     assert np.abs(h["strain"][:, 1, 1]).max() < 1e-9
     assert np.abs(-h["stress"][:, 0, 0] - 1e5).max() < 0.08e5
-    d_pbc, e_pbc = smooth(deviator_signed(h["stress"]), h["axial_strain"])
-    d_ctc, _ = smooth(deviator_signed(histories["ctc"]["stress"]), histories["ctc"]["axial_strain"])
+    d_pbc, e_pbc = smooth(axial_deviator(h["stress"]), h["axial_strain"])
+    d_ctc, _ = smooth(axial_deviator(histories["ctc"]["stress"]), histories["ctc"]["axial_strain"])
     assert d_pbc.max() > d_ctc.max()          # the paper's Fig. 6 ordering
     assert e_pbc[np.argmax(d_pbc)] < 0.03     # and it peaks early
 
 
 def test_history_follows_eq7_eq8(histories):
-    from coupled.dem import homogenization as H
     h = histories["ctc"]
-    np.testing.assert_allclose(h["p"], H.mean_stress(h["stress"]))
+    np.testing.assert_allclose(h["p"], mean_stress(h["stress"]))
     # ε_v is −ΔV/V₀ of the cell; −tr ε (eq. 8) agrees with it to second order in the strain
     ev_small = -np.trace(h["strain"], axis1=1, axis2=2)
     assert np.abs(h["volumetric_strain"] - ev_small).max() < 2 * 0.08 ** 2

@@ -2,13 +2,15 @@
 checkpoints, several scenes in one process, consolidation targets, input checks."""
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
+from dem_probe import love_stress_yade, yade_stress_and_tangent_raw
 
 from coupled.dem import homogenization as H
-from coupled.dem.engine import RVE, steps_for_increment
+from coupled.dem.increment import steps_for_increment
+from coupled.dem.rve import RVE
+from data_schema.invariants import deviatoric_stress, mean_stress
+from rve_sampling import packing as packing_module
 from rve_sampling.packing import PackingSpec, UnreachableTarget, prepare_packing
 
 SHEAR = np.array([[0.0, 4e-4, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, -6e-4]])
@@ -32,15 +34,15 @@ def test_love_stress_equals_yade(sheared):
     c = sheared.contacts()
     assert len(c) > 300 and np.abs(c.shear_force).max() > 0
     own = H.love_stress(c, sheared.volume)
-    assert rel(own, sheared.love_stress_yade()) < 1e-9
-    raw, _ = sheared.yade_stress_and_tangent_raw()
+    assert rel(own, love_stress_yade(sheared)) < 1e-9
+    raw, _ = yade_stress_and_tangent_raw(sheared)
     assert rel(own, raw) < 1e-9
 
 
 def test_tangent_equals_yade_getStressAndTangent(sheared):
     c = sheared.contacts()
     own = H.homogenized_tangent(c, sheared.volume)
-    _, raw6 = sheared.yade_stress_and_tangent_raw()
+    _, raw6 = yade_stress_and_tangent_raw(sheared)
     # entry by entry against YADE's upper triangle, independent of our 6x6 -> 3x3x3x3 map
     for a, (i, j) in enumerate(PAIRS):
         for b, (k, l) in enumerate(PAIRS):
@@ -100,8 +102,8 @@ def test_pure_rotation_keeps_p_and_q(dense300):
     c, s = np.cos(theta), np.sin(theta)
     rot = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])  # about y, as in a PBC shear band
     res = rve.solve(rot - np.eye(3))
-    p0, q0 = H.mean_stress(s0), H.deviatoric_stress(s0)
-    p1, q1 = H.mean_stress(res.stress), H.deviatoric_stress(res.stress)
+    p0, q0 = mean_stress(s0), deviatoric_stress(s0)
+    p1, q1 = mean_stress(res.stress), deviatoric_stress(res.stress)
     assert abs(p1 - p0) <= 0.01 * p0
     assert abs(q1 - q0) <= 0.01 * p0  # q0 is small (isotropic packing): measure against p0
     # and the stress turned with the cell: σ ≈ R σ0 Rᵀ
@@ -157,7 +159,7 @@ def test_diagnostics_follow_their_formulas(sheared):
         sheared.diagnostics(("porosity",))
 
 
-def test_consolidation_targets_dense_and_loose(packing_cache):
+def test_consolidation_targets_dense_and_loose(packing_cache, monkeypatch):
     for e0, seed in ((0.528, 11), (0.707, 12)):
         spec = PackingSpec(n_particles=150, void_ratio=e0, seed=seed)
         p = prepare_packing(spec, packing_cache)
@@ -166,12 +168,19 @@ def test_consolidation_targets_dense_and_loose(packing_cache):
         assert p.unbalanced_force <= 0.01
         rve = RVE(p.path)  # what was saved is what the RVE holds
         s, _ = rve.stress_and_tangent()
-        assert abs(H.mean_stress(s) - 1e5) <= 0.02e5
+        assert abs(mean_stress(s) - 1e5) <= 0.02e5
         assert abs(H.void_ratio(rve.volume, rve.radii) - e0) <= 0.01
         rve.close()
-        t0 = time.perf_counter()
-        again = prepare_packing(spec, packing_cache)
-        assert again.from_cache and again.path == p.path and time.perf_counter() - t0 < 1.0
+        # a second request costs no DEM: it never consolidates (its time: studies/bench_rve.py)
+        with monkeypatch.context() as m:
+            m.setattr(packing_module, "consolidate", _no_dem)
+            again = prepare_packing(spec, packing_cache)
+        assert again.from_cache and again.path == p.path
+        assert (again.void_ratio, again.pressure) == (p.void_ratio, p.pressure)
+
+
+def _no_dem(*args, **kwargs):
+    raise AssertionError("a cached packing was consolidated again")
 
 
 def test_unreachable_void_ratio_names_the_range(packing_cache):

@@ -3,8 +3,9 @@ from __future__ import annotations
 
 import numpy as np
 import xarray as xr
+from dem_probe import contact_functors, engine_names
 
-from coupled.dem.engine import RVE
+from coupled.dem.rve import RVE
 from coupled.run import run_scene
 from coupled.scene import scene_from_text
 
@@ -54,12 +55,12 @@ def test_gravity_only_when_asked_and_it_adds_the_weight_gradient(tmp_path):
 
 def test_rve_runs_only_the_engines_of_its_physics(dense100):
     rve = RVE(dense100.path)
-    assert rve.engine_names() == ["ForceResetter", "InsertionSortCollider", "InteractionLoop",
-                                  "NewtonIntegrator"]
+    assert engine_names(rve) == ["ForceResetter", "InsertionSortCollider", "InteractionLoop",
+                                 "NewtonIntegrator"]
     rve.solve(np.diag([0, 0, -1e-3]))
-    assert rve.engine_names()[-1] == "NewtonIntegrator" and len(rve.engine_names()) == 4
-    assert rve.contact_functors() == ["Ig2_Sphere_Sphere_ScGeom", "Ip2_FrictMat_FrictMat_FrictPhys",
-                                      "Law2_ScGeom_FrictPhys_CundallStrack"]
+    assert engine_names(rve)[-1] == "NewtonIntegrator" and len(engine_names(rve)) == 4
+    assert contact_functors(rve) == ["Ig2_Sphere_Sphere_ScGeom", "Ip2_FrictMat_FrictMat_FrictPhys",
+                                     "Law2_ScGeom_FrictPhys_CundallStrack"]
     assert rve.diagnostics(()) == {}                       # nothing unless asked
     assert set(rve.diagnostics(("void_ratio",))) == {"void_ratio"}
     rve.close()
@@ -79,11 +80,11 @@ def test_rolling_resistance_only_when_named_and_it_raises_the_peak(packing_cache
     peaks = {}
     for name, spec in (("plain", plain), ("rolling", rolling)):
         rve = RVE(prepare_packing(spec, packing_cache, log=lambda m: None).path)
-        assert len(rve.engine_names()) == 4
+        assert len(engine_names(rve)) == 4
         if name == "rolling":
-            assert rve.contact_functors() == ["Ig2_Sphere_Sphere_ScGeom6D",
-                                              "Ip2_CohFrictMat_CohFrictMat_CohFrictPhys",
-                                              "Law2_ScGeom6D_CohFrictPhys_CohesionMoment"]
+            assert contact_functors(rve) == ["Ig2_Sphere_Sphere_ScGeom6D",
+                                             "Ip2_CohFrictMat_CohFrictMat_CohFrictPhys",
+                                             "Law2_ScGeom6D_CohFrictPhys_CohesionMoment"]
         peaks[name] = run_element_test(rve, ElementTest(path="ctc", axial_strain=0.02))["q"].max()
         rve.close()
     print(peaks)

@@ -39,8 +39,11 @@ def test_extension_at_low_mean_stress_never_gives_nan(packing_cache, tmp_path):
     """CTE at 10 kPa on packings made at 100 kPa: the RVEs unload until they lose their
     contact network (coordination number from 4.6 to ~2, below the isostatic 4), the eq. 9
     tangent is near zero, and the DEM stress is noise at the solver tolerance. Expected: the
-    tangent floor keeps the Newton matrix regular, every committed number is finite, and the
-    run either finishes or stops cleanly at its last committed step with a message."""
+    tangent floor keeps the Newton matrix regular and every committed number is finite.
+    Measured (deterministic for this seed): the first quarter of step 1 commits, then Newton
+    stalls above the tolerance on a packing with no contact network, and the run stops
+    cleanly at that committed sub-step with a message saying so. A solver that gets further
+    must change this expectation, not loosen it."""
     from rve_sampling.packing import packing_provider
     s = run_scene(scene_from_text(LOW_STRESS_CTE), tmp_path / "run",
                   packing_provider(log=lambda m: None), log=lambda m: None)
@@ -51,7 +54,9 @@ def test_extension_at_low_mean_stress_never_gives_nan(packing_cache, tmp_path):
         assert np.isfinite(z).all()
         assert z[0].min() > 4 and z[-1].max() < 3.0          # the contact network is gone
         assert ds.axial_stress.values[-1] < 0.5e4             # σ_a fell well below σ_r
-    assert s["completed"] or "last committed state kept" in s["failure"]
+    assert not s["completed"] and s["committed_substeps"] == 1
+    assert s["failure"].startswith("step 1: Newton did not converge")
+    assert "last committed state kept (step 1, axial strain -0.1250%)" in s["failure"]
 
 
 def test_cylinder_stretched_until_elements_invert_stops_cleanly():

@@ -1,9 +1,12 @@
 """Scenes: every key is checked before any DEM runs; defaults fill what is not given."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
-from coupled.scene import SECTIONS, SceneError, reference_markdown, scene_from_text, validate_scene
+from coupled.scene import (SECTIONS, SceneError, bounds, check_value, default, key_spec, load_scene,
+                           reference_markdown, scene_from_text, validate_scene)
 
 BAD = {"float": "fast", "int": 1.5, "bool": "yes", "str": 3, "floats": "x", "ints": [1.5],
        "strs": [7], "gauss": "middle"}
@@ -83,3 +86,109 @@ def test_study_scenes_are_valid_and_differ_only_in_numbers(variant):
         from coupled.run import build_specimen
         for name in ("cube_ctc.toml", "cylinder_ctc.toml"):
             assert build_specimen(load_scene(folder / variant / name)).n_elements == 1024
+
+
+def test_docs_scenes_md_is_generated_from_the_table():
+    doc = Path(__file__).parents[1] / "docs" / "scenes.md"
+    assert doc.read_text() == reference_markdown() + "\n", (
+        "docs/scenes.md is stale: .venv/bin/python -m coupled.scene > docs/scenes.md")
+
+
+BAD_FILES = [  # (what, file content, fragments of the message besides the file name)
+    ("empty", b"", ["empty file", "[scene] name", "docs/scenes.md"]),
+    ("blank and comments", b"\n  \n# nothing here\n", ["empty file"]),
+    ("binary", b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR", ["is not a TOML text file"]),
+    ("UTF-8 with a NUL", b"[scene]\x00\n", ["is not a TOML text file", "NUL"]),
+    ("latin-1", "[scene]\nname = 'caf\u00e9'\n".encode("latin-1"),
+     ["is not a TOML text file", "not UTF-8"]),
+    ("broken TOML", b"[scene\nname = 1\n", ["is not valid TOML"]),
+    ("name climbs out", b"[scene]\nname = '../../x'\n",
+     ["[scene].name must be a folder name", "got '../../x'"]),
+    ("name with a separator", b"[scene]\nname = 'a/b'\n", ["[scene].name", "got 'a/b'"]),
+    ("name is ..", b"[scene]\nname = '..'\n", ["[scene].name", "not starting with '.'"]),
+    ("name with a space", b"[scene]\nname = 'my run'\n", ["[scene].name", "got 'my run'"]),
+    ("name empty", b"[scene]\nname = ''\n", ["[scene].name", "got ''"]),
+    ("name like an option", b"[scene]\nname = '-rf'\n", ["[scene].name", "got '-rf'"]),
+    ("name too long", b"[scene]\nname = '" + b"x" * 101 + b"'\n", ["at most 100 characters"]),
+    ("too many particles", b"[rve]\nparticles = 200000\n",
+     ["[rve].particles must be <= 100000, got 200000"]),
+    ("too many min steps", b"[rve]\nmin_steps = 2000000\n", ["[rve].min_steps must be <= 1000000"]),
+    ("too many steps per strain", b"[rve]\nsteps_per_strain = 1e9\n",
+     ["[rve].steps_per_strain must be <= 100000000"]),
+    ("too many iterations", b"[solver]\nmax_iterations = 1000\n",
+     ["[solver].max_iterations must be <= 200, got 1000"]),
+    ("psd fractions", b"[rve]\ndistribution = 'psd'\npsd = [1e-3, 0.0, 2e-3, 0.5]\n",
+     ["[rve].psd fractions must rise from 0 to 1"]),
+    ("psd odd", b"[rve]\ndistribution = 'psd'\npsd = [1e-3, 0.0, 2e-3]\n",
+     ["[rve].psd must be a flat list"]),
+]
+
+
+@pytest.mark.parametrize("content,words", [c[1:] for c in BAD_FILES], ids=[c[0] for c in BAD_FILES])
+def test_bad_scene_files_are_refused_naming_the_file(tmp_path, content, words):
+    path = tmp_path / "bad.toml"
+    path.write_bytes(content)
+    with pytest.raises(SceneError) as err:
+        load_scene(path)
+    assert f"scene {path}:" in str(err.value)
+    for w in words:
+        assert w in str(err.value)
+
+
+def test_a_directory_or_a_missing_file_is_refused_by_name(tmp_path):
+    with pytest.raises(SceneError, match="is a directory, not a scene file") as err:
+        load_scene(tmp_path)
+    assert str(tmp_path) in str(err.value)
+    with pytest.raises(SceneError, match="scene file not found: .*nope.toml"):
+        load_scene(tmp_path / "nope.toml")
+
+
+def test_an_override_into_a_value_that_is_not_a_table_is_refused(tmp_path):
+    path = tmp_path / "s.toml"
+    path.write_text("rve = 3\n")
+    with pytest.raises(SceneError, match=r"\[rve\] must be a table"):
+        load_scene(path, {"rve.particles": 100})
+
+
+@pytest.mark.parametrize("name", ["default", "paper-cube_ctc", "run.2", "_x", "A" * 100])
+def test_folder_names_are_accepted(name):
+    assert scene_from_text(f'[scene]\nname = "{name}"\n').scene.name == name
+
+
+def test_bounds_defaults_and_checks_come_from_the_table():
+    assert bounds("rve", "friction") == (0.0, 1.5)
+    assert bounds("rve", "pressure") == (0.0, None)      # positive: 0 itself is refused
+    assert bounds("rve", "min_steps") == (1, 1_000_000)
+    assert default("solver", "rtol_force") == 3e-2 and default("solver", "max_iterations") == 12
+    assert key_spec("solver", "criterion").choices == ("force", "disp", "both", "either")
+    assert check_value("rve", "friction", 1) == 1.0 and isinstance(check_value("rve", "seed", 3), int)
+    with pytest.raises(SceneError, match=r"^contact: rve\.friction must be <= 1\.5, got 1\.6$"):
+        check_value("rve", "friction", 1.6, what="contact", label="rve.friction")
+    with pytest.raises(SceneError, match=r"^scene: \[rve\]\.pressure must be > 0, got 0$"):
+        check_value("rve", "pressure", 0)
+    with pytest.raises(SceneError, match=r"must be an integer, got True"):
+        check_value("solver", "max_iterations", True)
+    with pytest.raises(KeyError, match="no scene key"):
+        key_spec("rve", "colour")
+
+
+@pytest.mark.parametrize("spec_kwargs,rve", [
+    (dict(n_particles=5), dict(particles=5)),
+    (dict(n_particles=200000), dict(particles=200000)),
+    (dict(void_ratio=2.0), dict(void_ratio=2.0)),
+    (dict(pressure=-1.0), dict(pressure=-1.0)),
+    (dict(seed=-1), dict(seed=-1)),
+    (dict(distribution="gaussian"), dict(distribution="gaussian")),
+    (dict(void_ratio_tol=0.5), dict(void_ratio_tol=0.5)),
+    (dict(radius_min=7e-3), dict(radius_min=7e-3)),
+    (dict(distribution="psd", psd=((2e-3, 0.0), (1e-3, 1.0))),
+     dict(distribution="psd", psd=[2e-3, 0.0, 1e-3, 1.0])),
+    (dict(distribution="psd", psd=((1e-3, 0.0),)), dict(distribution="psd", psd=[1e-3, 0.0])),
+])
+def test_packing_spec_refuses_with_the_scenes_bounds_and_words(spec_kwargs, rve):
+    from rve_sampling.packing import PackingSpec
+    with pytest.raises(SceneError) as by_spec:
+        PackingSpec(**spec_kwargs)
+    with pytest.raises(SceneError) as by_scene:
+        validate_scene({"rve": rve})
+    assert str(by_spec.value).split("rve.", 1)[1] == str(by_scene.value).split("[rve].", 1)[1]

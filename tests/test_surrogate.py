@@ -8,12 +8,13 @@ from __future__ import annotations
 
 import json
 import shutil
-import time
 
 import h5py
 import numpy as np
 import pytest
-import torch
+
+torch = pytest.importorskip("torch")
+pytestmark = pytest.mark.requires_torch
 
 import data_schema as S
 from surrogate import (Predictor, evaluate, features as F, load_training_data,
@@ -139,14 +140,18 @@ def test_voigt_round_trip():
     assert t[1, 2] == 3 and t[0, 2] == 4 and t[0, 1] == 5  # xx yy zz yz xz xy
 
 
-def test_prediction_is_fast(trained, dataset):
+def test_prediction_of_a_paper_size_batch_equals_pointwise(trained, dataset):
+    """8192 Gauss points in one call (the paper's mesh) answer as the points one by one
+    (its speed is measured in studies/bench_surrogate.py, not here)."""
     _, pred, _ = trained
     s, d, g, _ = _rows(dataset)
     idx = np.arange(8192) % len(s)
-    pred.predict(s[:10], d[:10], g[:10])
-    t0 = time.perf_counter()
-    pred.predict(s[idx], d[idx], g[idx])
-    assert time.perf_counter() - t0 < 2.0  # 8192 Gauss points (measured ~0.1 s)
+    batch = pred.predict(s[idx], d[idx], g[idx])
+    for k in (0, 1, len(s) - 1, 8191):
+        one = pred.predict(s[idx[k:k + 1]], d[idx[k:k + 1]], g[idx[k:k + 1]])
+        for a, b in zip(batch, one):
+            np.testing.assert_allclose(np.asarray(a)[k], np.asarray(b)[0], rtol=1e-5,
+                                       atol=1e-6 * float(np.abs(np.asarray(a)).max()))
 
 
 # ---------------------------------------------------------------- determinism, provenance
@@ -275,7 +280,8 @@ def test_main_train_writes_model_curves_metrics(dataset, tmp_path, capsys):
     assert "validation error per output" in printed
     assert "stress increment" in printed and "tangent" in printed
     curves, metrics = out.parent / "model_curves.png", out.parent / "model_metrics.json"
-    assert out.exists() and curves.exists() and curves.stat().st_size > 10_000
+    assert Predictor.load(out).data_hash                     # a model file that loads
+    assert curves.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and curves.stat().st_size > 10_000
     m = json.loads(metrics.read_text())
     assert {"stress_increment_rel_rmse", "tangent_rel_rmse"} <= set(m["errors"])
     assert len(m["errors"]["per_component"]) == 27

@@ -11,8 +11,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .engine import RVE, check_diagnostics
-from .homogenization import deviatoric_stress, mean_stress, symmetric
+from data_schema.invariants import (axial_deviator, axial_strain, deviatoric_stress, mean_stress,
+                                    symmetric)
+
+from .rve import RVE, check_diagnostics
 
 PATHS = ("ctc", "cte", "pbc")
 
@@ -75,14 +77,9 @@ def run_element_test(rve: RVE, test: ElementTest, diagnostics=(), progress=None)
     rve.mixed_control(goal_stress, goal_strain, stress_mask, rate, callback=record, every=every)
     out = {k: np.array(v) for k, v in hist.items()}
     stress = out["stress"]
-    out["axial_strain"] = -out["strain"][:, 2, 2]
+    out["axial_strain"] = axial_strain(out["strain"])
     out["p"] = mean_stress(stress)
     out["q"] = deviatoric_stress(stress)
     out["volumetric_strain"] = 1.0 - out.pop("volume_ratio")  # −ΔV/V₀, the schema's ε_v
-    out["deviator"] = deviator_signed(stress)
+    out["deviator"] = axial_deviator(stress)
     return out
-
-
-def deviator_signed(stress: np.ndarray) -> np.ndarray:
-    """σ_a − σ_r with compression positive (negative in extension), axial = z."""
-    return -(stress[..., 2, 2] - 0.5 * (stress[..., 0, 0] + stress[..., 1, 1]))

@@ -9,8 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..invariants import (deviator, deviatoric_strain, deviatoric_stress, mean_stress,  # noqa: F401
-                          symmetric, volumetric_strain)
+from data_schema.invariants import deviator, symmetric
 
 
 @dataclass(frozen=True)

@@ -215,6 +215,7 @@ class _Residual:
     R: np.ndarray           # f_ext − f_int, all DOFs
     rf: float               # relative force residual
     r_abs: float            # ||R_free||
+    ref: float              # the force scale of rf
     geom: object            # the trial geometry
     reaction: np.ndarray    # f_int − f_ext
 
@@ -225,6 +226,7 @@ class _Outcome:
     H: np.ndarray | None    # the last increment evaluated
     force_hist: list
     reason: str = ""
+    ref: float = 0.0        # the force scale of the converged trial's residual
 
 
 # ---- solver ----------------------------------------------------------------------------
@@ -383,8 +385,9 @@ class Solver:
                 if checked is not None:
                     return checked
 
-    def _evaluate(self, H, resp, x_t, p_end, step, force_hist, disp_hist, rd):
-        """Residual of a trial response on its geometry; records the iteration."""
+    def _evaluate(self, H, resp, x_t, p_end, step, force_hist, disp_hist, rd, ref=None):
+        """Residual of a trial response on its geometry; records the iteration. ``ref``: the
+        force scale of the relative residual (default: this response's reaction or f_ext)."""
         asm, upd = self.asm, self.opt.updated_geometry
         self._observe_trial(step, H, resp)
         bad = ~(np.isfinite(resp.stress).all(axis=(1, 2))
@@ -396,11 +399,13 @@ class Solver:
         f_int = asm.internal_force(geom_t, resp.stress)
         R = f_ext - f_int
         r_abs = float(np.linalg.norm(R[asm.free_dofs]))
-        ref = max(float(np.linalg.norm(R[self.bc.dirichlet_dofs])), float(np.linalg.norm(f_ext)))
+        if ref is None:
+            ref = max(float(np.linalg.norm(R[self.bc.dirichlet_dofs])),
+                      float(np.linalg.norm(f_ext)))
         rf = r_abs / ref if ref > 0 else (0.0 if r_abs == 0 else np.inf)
         force_hist.append(rf)
         disp_hist.append(rd)
-        return _Residual(R, rf, r_abs, geom_t, f_int - f_ext)
+        return _Residual(R, rf, r_abs, ref, geom_t, f_int - f_ext)
 
     def _iterate(self, dw: float, p_end: float, step: int, substep: int, frac: float) -> _Outcome:
         """One Newton attempt: the trial that converged, or None with the reason."""
@@ -440,7 +445,7 @@ class Solver:
             trial = _Trial(U.copy(), H, res.geom, x_t, res.reaction, self.top_uz + dw, p_end,
                            fh, dh)
             if self._converged(res.rf, rd, res.r_abs):
-                return _Outcome(trial, H, fh)
+                return _Outcome(trial, H, fh, ref=res.ref)
             if not np.isfinite(res.rf) or res.rf > o.divergence:
                 return _Outcome(None, H, fh, "diverged")
             if k == o.max_iter:
@@ -460,7 +465,9 @@ class Solver:
         tr = out.trial
         self.trials_total += 1
         rd = tr.disp_hist[-1]
-        res = self._evaluate(tr.H, exact, tr.x, tr.pressure, step, tr.force_hist, tr.disp_hist, rd)
+        # judged on the same force scale as the approximate trial it checks
+        res = self._evaluate(tr.H, exact, tr.x, tr.pressure, step, tr.force_hist, tr.disp_hist,
+                             rd, ref=out.ref)
         if not self._converged(res.rf, rd, res.r_abs):
             return None
         return _Trial(tr.du, tr.H, res.geom, tr.x, res.reaction, tr.top_uz, tr.pressure,

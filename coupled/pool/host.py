@@ -88,7 +88,7 @@ class RVEHost:
         return getattr(self, f"cmd_{cmd}")(payload)
 
     def _new_rve(self, packing, label):
-        from ..dem.engine import RVE
+        from ..dem.rve import RVE
         return RVE(packing, steps_per_strain=self.options.steps_per_strain,
                    min_steps=self.options.min_steps, label=label)
 
