@@ -6,6 +6,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
+from coupled.figures import colorbar, colour_ticks  # noqa: E402,F401  (one tick rule for all)
+
 
 def figure(ncols: int = 1, width: float = 5.0, height: float = 4.0):
     fig, axes = plt.subplots(1, ncols, figsize=(width * ncols, height), squeeze=False)

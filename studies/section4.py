@@ -6,8 +6,10 @@ Each scene ``studies/scenes/<scale>/<name>.toml`` runs into ``runs/<scale>/<name
 ``femxdem run`` in its own process (YADE never loads in this driver). A run whose
 ``summary.json`` says ``completed`` is skipped; one with a checkpoint continues from it
 (``--resume``); so the study is resumable: start it again after a stop. Then
-``femxdem report`` writes ``docs/section4/`` over every run of the scale that has results,
-and puts its Markdown between the report markers of ``docs/results.md``.
+``femxdem report`` writes ``docs/section4/`` over every run of the scale that has results
+(with the pure-RVE references of ``studies/rve_reference.py``, cached in
+``docs/section4/rve_reference/``, unless ``--no-rve-reference``), and puts its Markdown
+between the report markers of ``docs/results.md``.
 Paper-scale scenes use MPI: pass ``--launcher "mpirun -n 80"``.
 """
 from __future__ import annotations

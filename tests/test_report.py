@@ -1,6 +1,10 @@
 """``femxdem report``: on a tiny real coupled run (one element, 60-particle RVEs, 3 CTC steps),
-the band estimator on analytic fields, the results.md block, a bad folder."""
+the band estimator on analytic fields, the results.md block, a bad folder, the Markdown→HTML
+page and the colour-bar ticks."""
 from __future__ import annotations
+
+import base64
+import struct
 
 import numpy as np
 import pytest
@@ -26,11 +30,29 @@ fields = ["displacement", "eps_q", "eps_v", "stress", "mean_rotation", "fabric_a
 every = 1
 checkpoint_every = 2
 vtk = false
-figures = false
+figures = true
 log = false
 """
 
 PNG = b"\x89PNG\r\n\x1a\n"
+
+
+def png_size(data: bytes) -> tuple[int, int]:
+    """Width and height from a PNG's IHDR chunk (the first chunk of a valid PNG)."""
+    assert data.startswith(PNG) and data[12:16] == b"IHDR"
+    return struct.unpack(">II", data[16:24])
+
+
+def run_numbers(run_dir):
+    """The run's own numbers, read from results.nc without the report's code."""
+    import xarray as xr
+    with xr.open_dataset(run_dir / "results.nc", engine="h5netcdf") as ds:
+        sa, ea = ds.axial_stress.values, ds.axial_strain.values
+        e = ds.field_eps_q.values[-1]
+    i = int(np.argmax(sa))
+    return {"peak": f"{sa[i] / 1e3:.0f} kPa", "peak_strain": f"{100 * ea[i]:.2f} %",
+            "final": f"{sa[-1] / 1e3:.0f} kPa", "max_eps_q": f"{e.max():.3f}",
+            "max_over_median": f"{e.max() / np.median(e):.2f}", "final_strain": ea[-1]}
 
 
 @pytest.fixture(scope="module")
@@ -71,13 +93,74 @@ def test_report_files_tables_findings_and_figures(tiny):
     names = {f.name for f in r["figures"]}
     assert {"stress_strain_ctc.png", "tiny-ctc_points.png", "tiny-ctc_band.png",
             "tiny-ctc_microstructure.png"} <= names
+    # the contours the run rendered (coupled/figures.py), copied, captioned with their ε_a
+    assert {"tiny-ctc_eps_q_step00003.png", "tiny-ctc_rotation_x_step00003.png",
+            "tiny-ctc_rotation_y_step00003.png"} <= names
+    assert "ε_q on the outer faces and vertical slices, step 3, ε_a = 0.60 % " \
+           "(rendered by the run)" in md
+    assert md.count("](figures/") == len(r["figures"])  # every figure, once, nothing else
     for f in r["figures"]:
         data = f.read_bytes()
         assert data.startswith(PNG) and len(data) > 5000, f
+        w, h = png_size(data)
+        assert w >= 400 and h >= 300, (f, w, h)
         assert f"](figures/{f.name})" in md
+        # embedded in the page: exactly this file's bytes
+        assert base64.b64encode(data).decode() in page, f
+    assert page.count('src="data:image/png;base64,') == len(r["figures"])
+    assert page.count("<figure>") == len(r["figures"])
     ref = r["references"][0]
     assert ref["path"] == "ctc" and (out / "rve_reference" / "ctc" / "rve_test.nc").exists()
     assert ref["axial_strain"][-1] == pytest.approx(0.006, rel=0.05)
+    assert "`rve_reference/ctc/`" in md and "pure-RVE reference as open circles" in md
+
+
+def test_report_tables_hold_the_numbers_of_the_run(tiny):
+    d, r = tiny
+    out = d / "docs" / "section4"
+    md = (out / "report.md").read_text()
+    page = (out / "report.html").read_text()
+    n = run_numbers(d / "run")
+    # the runs table: one row, the run's numbers (one element: no band, no angles)
+    row = (f"| tiny-ctc | CTC | cube | no | {n['peak']} | {n['peak_strain']} | {n['final']} | "
+           f"{n['max_eps_q']} | {n['max_over_median']} | – | – | yes |")
+    assert row in md
+    # the paper table: the paper's value beside the run's
+    assert f"| CTC peak σ_a | 311 kPa | §4.1, Fig. 6 (cube) | {n['peak']} (tiny-ctc) |" in md
+    assert (f"| CTC maximum ε_q, final stage | 0.33 (inner centre; 0.21 on the surface) | "
+            f"§4.2, Fig. 8(a) | {n['max_eps_q']} at \\|ε_a\\| = "
+            f"{100 * abs(n['final_strain']):.1f} % (tiny-ctc) |") in md
+    assert "| PBC peak σ_a | 411 kPa | §4.1, Fig. 6 | not run |" in md
+    # the HTML renders the three tables (paper, runs, ε_q statistics) with those cells
+    assert md.count("\n|---|") == 3 and page.count("<table>") == 3
+    assert "<th>peak σ_a</th>" in page and "<td>tiny-ctc</td>" in page
+    assert f"<td>{n['peak']} (tiny-ctc)</td>" in page
+    assert "|ε_a|" in page and "\\|" not in page          # escaped pipes rendered as pipes
+    assert "<strong>PBC peak above the CTC peak, softening earlier</strong>" in page
+    assert "<h2>The paper's numbers and this project's</h2>" in page
+
+
+def test_report_quotes_the_void_ratio_the_packing_reached(tiny):
+    from rve_sampling.packing import prepare_packing, spec_from_section
+    from studies.report import load_run
+    d, _ = tiny
+    md = (d / "docs" / "section4" / "report.md").read_text()
+    sc = load_run(d / "run").scene
+    reached = prepare_packing(spec_from_section(sc.rve, sc.rve.void_ratio, sc.rve.seed,
+                                                sc.effects)).void_ratio   # from the cache
+    assert f"RVEs of 60 particles (e0 = {reached:.4f} (target 0.62))" in md
+
+
+def test_report_without_reference_or_microstructure_runs_no_dem(tiny, tmp_path):
+    from studies.report import report
+    d, _ = tiny
+    r = report([d / "run"], tmp_path / "rep", rve_ref=False, microstructure=False,
+               log=lambda m: None)
+    md = r["markdown"]
+    assert r["references"] == [] and not (tmp_path / "rep" / "rve_reference").exists()
+    assert "Pure-RVE reference skipped (--no-rve-reference)." in md
+    assert "Force chains and contact normals: skipped (--no-microstructure)." in md
+    assert "tiny-ctc_microstructure.png" not in {f.name for f in r["figures"]}
 
 
 def test_second_report_reuses_the_rve_reference_and_replaces_the_block(tiny):
@@ -162,3 +245,58 @@ def test_findings_read_the_numbers():
     only_pbc = findings([_fake("pbc")])
     assert "not run (no uniform CTC cube)" in only_pbc[0]
     assert "not run (no uniform CTE cube)" in only_pbc[1]
+
+
+def test_band_title_says_no_band_instead_of_nan():
+    from studies.report.figures import band_title
+    none = band_title({"dip": float("nan"), "angle_to_minor": float("nan"), "diffuse": True})
+    assert none.startswith("no band") and "nan" not in none
+    assert band_title({"dip": 40.0, "angle_to_minor": 50.0, "diffuse": False}) == \
+        "band fit: dip 40°, 50° to the minor stress direction"
+    assert band_title({"dip": 40.0, "angle_to_minor": 50.0, "diffuse": True}).startswith(
+        "diffuse, no band")
+
+
+def test_markdown_to_html_renders_tables_lists_and_embeds_figures(tmp_path):
+    from studies.report import markdown_to_html, md_table
+    png = tmp_path / "figures" / "a.png"
+    png.parent.mkdir()
+    png.write_bytes(PNG + b"not really an image")
+    md = "\n".join(["# Title", "", "Some **bold** and `code`, 3 < 4 <script>x</script>.", "",
+                     *md_table(("quantity", "value"), [("|ε_a|", "1 %"), ("q", "2 kPa")]), "",
+                     "- first", "  continued", "- second", "",
+                     "![a caption with **b**](figures/a.png)", "",
+                     "![missing](figures/none.png)", ""])
+    page = markdown_to_html(md, tmp_path, title="T & t")
+    assert page.startswith("<!DOCTYPE html>") and "<title>T &amp; t</title>" in page
+    assert "<h1>Title</h1>" in page
+    assert "<strong>bold</strong>" in page and "<code>code</code>" in page
+    assert "&lt;script&gt;" in page and "<script>" not in page       # raw HTML is text
+    assert "<th>quantity</th>" in page and "<td>|ε_a|</td>" in page and "<td>2 kPa</td>" in page
+    assert page.count("<tr>") == 3
+    assert "<li>first\ncontinued</li>" in page and "<li>second</li>" in page
+    data = base64.b64encode(png.read_bytes()).decode()
+    assert f'<figure><img src="data:image/png;base64,{data}" alt="a caption with b" />' \
+           "<figcaption>a caption with <strong>b</strong></figcaption></figure>" in page
+    assert 'src="figures/none.png"' in page            # a missing file stays a link
+
+
+def test_colour_bar_ticks_are_distinct_for_a_tiny_range():
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.colors import Normalize
+    from studies.plotting import colorbar, colour_ticks, plt
+    lo, hi = 0.01255, 0.01264                   # a small scene's ε_q: "%.3g" gave 0.0126 ×4
+    ticks, labels = colour_ticks(lo, hi)
+    assert len(ticks) >= 3 and len(set(labels)) == len(labels)
+    assert all(lo <= t <= hi for t in ticks)
+    step = np.diff(ticks).min()
+    assert all(abs(float(s) - t) <= 0.01 * step for s, t in zip(labels, ticks))
+    assert max(len(s) for s in labels) <= 8     # readable: no more digits than needed
+    assert colour_ticks(-0.02, 0.02)[1] == ["-0.02", "-0.01", "0", "0.01", "0.02"]
+    assert colour_ticks(0.0126, 0.0126)[1] == ["0.0126"]   # a constant field: one tick
+    fig, ax = plt.subplots()
+    cb = colorbar(fig, ScalarMappable(Normalize(lo, hi), "jet"), ax, "ε_q (-)")
+    fig.canvas.draw()
+    shown = [t.get_text() for t in cb.ax.get_yticklabels()]
+    assert shown == labels and cb.ax.get_ylabel() == "ε_q (-)"
+    plt.close(fig)
