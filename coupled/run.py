@@ -258,6 +258,12 @@ class Run:
                 "dem": st.worker_wall, "dem_stepping": st.dem_wall,
                 "fem": fem, "transport": st.transport, "logging": log_s,
                 "other": max(0.0, wall - st.worker_wall - fem - st.transport - log_s)},
+            "scheme": {"update": self.scene.rve.update if self.scene.material.kind == "dem"
+                       else None, "transport": self.scene.parallel.transport,
+                       "solver": dict(self.scene.data["solver"])},
+            "noise": {"sigma": self.solver.noise if np.isfinite(self.solver.noise) else None,
+                      "history": self.solver.noise_history,
+                      "stagnation_exits": self.solver.stagnation_exits},
             "peak_axial_stress": max((r.nominal_axial_stress for r in recs), default=0.0),
             "final_axial_strain": recs[-1].axial_strain if recs else 0.0,
             "host": socket.gethostname(),
@@ -289,13 +295,19 @@ class Run:
 
 
 def solver_options(scene: Scene) -> SolverOptions:
-    """The Newton options of a scene's [solver] section (validated there)."""
+    """The Newton options of a scene's [solver] section (validated there). The noise probe
+    re-solves the converged increment, which only restore updates repeat exactly."""
     sv = scene.solver
+    repeatable = scene.material.kind != "dem" or scene.rve.update == "restore"
     return SolverOptions(rtol_force=sv.rtol_force, rtol_disp=sv.rtol_disp,
                          criterion=sv.criterion, max_iter=sv.max_iterations,
                          max_cuts=sv.max_cuts, anderson=sv.anderson, predictor=sv.predictor,
                          min_jacobian_ratio=sv.min_jacobian_ratio,
-                         tangent_floor=sv.tangent_floor)
+                         tangent_floor=sv.tangent_floor, secant=sv.secant,
+                         secant_floor=sv.secant_floor,
+                         noise_every=sv.noise_every if repeatable else 0,
+                         noise_k=sv.noise_k, stagnation=sv.stagnation,
+                         noise_seed=scene.scene.seed)
 
 
 def rve_options(scene: Scene) -> RVEOptions:

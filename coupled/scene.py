@@ -146,6 +146,18 @@ SECTIONS: dict[str, list[Key]] = {
             "where RVEs lose contacts (extension at low mean stress)", lo=0.0, hi=1.0),
         Key("min_jacobian_ratio", "float", 0.02, "stop when an element's min/max det J falls "
             "below this", lo=0.0, hi=1.0),
+        Key("secant", "bool", False, "soften every Gauss point's Newton matrix along its last "
+            "committed increment and the step's trial pairs (a positive-definite rank-one "
+            "secant correction of eq. 9; the stress never sees it)"),
+        Key("secant_floor", "float", 0.05, "the softest the secant matrix may get along a "
+            "pair, as a fraction of eq. 9's own stiffness there", positive=True, hi=1.0),
+        Key("noise_every", "int", 0, "estimate the DEM map's residual noise σ̂ every k steps "
+            "(2 extra RVE rounds and a re-solve at the converged increment, restore updates "
+            "only; 0: never)", lo=0, hi=100000),
+        Key("noise_k", "float", 2.0, "accept a stagnating Newton tail once rf <= rtol_force + "
+            "noise_k·σ̂ (and cut a step only above that band)", lo=0.0, hi=10.0),
+        Key("stagnation", "int", 3, "iterations of progress below σ̂ that make a tail "
+            "stagnant", lo=1, hi=50),
     ],
     "parallel": [
         Key("backend", "str", "local", "where RVEs live: local processes, MPI ranks, or this "

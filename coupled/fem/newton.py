@@ -37,6 +37,7 @@ from .assembly import Assembler
 from .boundary import BoundaryConditions
 from .element import HexS2Rule, jacobian_quality, volume_geometry
 from .mesh import Specimen
+from .secant import SecantPairs
 
 
 # ---- errors ----------------------------------------------------------------------------
@@ -138,6 +139,21 @@ class SolverOptions:
     # states are unchanged). An RVE that loses its contacts (extension at low mean stress)
     # has a near-zero eq. 9 tangent: without a floor K turns singular and the step fails
     tangent_floor: float = 0.0
+    # secant Newton matrix (coupled.fem.secant): soften every point's tangent along its last
+    # committed increment and the step's trial pairs, never below secant_floor of eq. 9
+    secant: bool = False
+    secant_floor: float = 0.05
+    secant_min_rel: float = 1e-2   # pairs with |s| below this of max|∇Δu| are noise
+    # noise-aware convergence: every noise_every steps the residual noise σ̂ of the material
+    # map is measured at the converged increment (±noise_rel·max|∇Δu| in seeded random
+    # directions at every point; the part no tangent predicts); a tail whose rf is within
+    # rtol_force + noise_k·σ̂ and that made less progress than σ̂ for `stagnation`
+    # iterations is accepted, and a step is cut only above that band
+    noise_every: int = 0
+    noise_rel: float = 1e-2
+    noise_k: float = 2.0
+    stagnation: int = 3
+    noise_seed: int = 1
 
     def __post_init__(self):
         if self.criterion not in ("force", "disp", "both", "either"):
@@ -225,8 +241,9 @@ class _Outcome:
     trial: _Trial | None    # the converged trial, or None
     H: np.ndarray | None    # the last increment evaluated
     force_hist: list
-    reason: str = ""
-    ref: float = 0.0        # the force scale of the converged trial's residual
+    reason: str = ""        # why it failed, or "stagnation" for a noise-band exit
+    ref: float = 0.0        # the force scale of the last trial's residual
+    last: _Trial | None = None   # the last trial evaluated (converged or not)
 
 
 # ---- solver ----------------------------------------------------------------------------
@@ -257,6 +274,11 @@ class Solver:
         self._verify = getattr(model, "verify", lambda grad_du: None)
         self._step_trials = 0       # trials of the current (sub)step, failed attempts included
         self._step_xyz = None       # its Gauss point coordinates at the start
+        self.secant = (SecantPairs(floor=self.opt.secant_floor, min_rel=self.opt.secant_min_rel)
+                       if self.opt.secant else None)
+        self.noise = float("nan")   # σ̂: the latest measured residual noise (relative)
+        self.noise_history: list[tuple[int, float]] = []   # (step, σ̂)
+        self.stagnation_exits = 0   # steps committed by the noise-aware stagnation rule
         self.n_qp = self.rule.n_qp
         self.n_gauss = specimen.n_elements * self.n_qp
         if model.n_points != self.n_gauss:
@@ -289,7 +311,16 @@ class Solver:
                        if self.opt.tangent_floor > 0 else None)
 
     def _newton_tangent(self, tangent: np.ndarray) -> np.ndarray:
+        """The Newton matrix's tangent: secant-softened (if asked) and floored (if asked);
+        the stress never sees it."""
+        if self.secant is not None:
+            tangent = self.secant.matrix(tangent)
         return tangent if self._floor is None else tangent + self._floor
+
+    def _noise_band(self) -> float:
+        """rtol_force + noise_k·σ̂ once σ̂ is known (else rtol_force)."""
+        o = self.opt
+        return o.rtol_force + (o.noise_k * self.noise if np.isfinite(self.noise) else 0.0)
 
     # ---- state views -------------------------------------------------------------------
     @property
@@ -377,8 +408,16 @@ class Solver:
             out = self._iterate(dw, p_end, step, substep, frac)
             exact = self._verify(out.H)          # may run a DEM round
             if exact is None:
+                if out.trial is None and out.last is not None and self._noise_due(step):
+                    # a first tail that never reached rtol: is it the material's noise?
+                    self._measure_noise(out.last, out.ref, step)
+                    if out.force_hist[-1] <= self._noise_band():
+                        self.stagnation_exits += 1
+                        return out.last
                 if out.trial is None:
                     raise NotConverged(out.force_hist, out.reason)
+                if self._noise_due(step):
+                    self._measure_noise(out.trial, out.ref, step)
                 return out.trial
             if out.trial is not None:
                 checked = self._recheck(out, exact, step)
@@ -430,6 +469,9 @@ class Solver:
         fh, dh = [], []
         xs, fs = [], []  # Anderson history: iterates and their Newton steps (free DOFs)
         H = None
+        best, stall = np.inf, 0   # the stagnation rule's progress count
+        if self.secant is not None:
+            self.secant.reset_trials()
         for k in range(1, o.max_iter + 1):
             U = du.reshape(-1, 3)
             x_t = x_n + U if upd else x_n
@@ -448,17 +490,64 @@ class Solver:
                 return _Outcome(trial, H, fh, ref=res.ref)
             if not np.isfinite(res.rf) or res.rf > o.divergence:
                 return _Outcome(None, H, fh, "diverged")
+            # noise-aware stagnation: within the band and no progress beyond σ̂ for a while
+            stall = stall + 1 if best - res.rf < self.noise else 0
+            best = min(best, res.rf)
+            if np.isfinite(self.noise) and res.rf <= self._noise_band() and (
+                    stall >= o.stagnation or k == o.max_iter):
+                self.stagnation_exits += 1
+                return _Outcome(trial, H, fh, ref=res.ref, reason="stagnation")
             if k == o.max_iter:
                 break
+            if self.secant is not None:
+                self.secant.add_trial(H, resp.stress)
             K, _ = asm.stiffness(res.geom, self._newton_tangent(resp.tangent),
                                  x_t if (upd and o.pressure_stiffness) else None, p_end)
             delta = self._solve(K, res.R[asm.free_dofs])
             if o.anderson > 0:
-                delta = _anderson(xs, fs, du[asm.free_dofs], delta, o.anderson)
+                if len(fh) > 1 and np.isfinite(self.noise) and fh[-1] > 1.2 * fh[-2]:
+                    xs.clear(), fs.clear()    # the mixing made it worse: restart the history
+                eta = self.noise / res.rf if np.isfinite(self.noise) and res.rf > 0 else 0.0
+                delta = _anderson(xs, fs, du[asm.free_dofs], delta, o.anderson, noise=eta)
             du[asm.free_dofs] += delta
             nu = np.linalg.norm(du)
             rd = float(np.linalg.norm(delta) / nu) if nu > 0 else 0.0
-        return _Outcome(None, H, fh, "maximum iterations reached")
+        return _Outcome(None, H, fh, "maximum iterations reached", ref=res.ref, last=trial)
+
+    def _noise_due(self, step: int) -> bool:
+        o = self.opt
+        return bool(o.noise_every) and (step - 1) % o.noise_every == 0 and \
+            not any(st == step for st, _ in self.noise_history)
+
+    def _measure_noise(self, tr: _Trial, ref: float, step: int) -> None:
+        """σ̂ at the converged increment H: the residuals of H ± δ (δ = noise_rel·max|H| in
+        seeded random directions at every point) and of H give the second difference
+        R⁺ + R⁻ − 2R⁰, which no tangent predicts (the linear part cancels); for independent
+        noise of standard deviation σ per evaluation its norm is √6 σ. Then H is solved once
+        more, so that the converged state is the last trial (restore updates: bit-identical)."""
+        asm, o = self.asm, self.opt
+        H = tr.H
+        rng = np.random.default_rng([o.noise_seed, step])
+        Z = rng.standard_normal(H.shape)
+        Z /= np.abs(Z).reshape(len(Z), -1).max(axis=1)[:, None, None]
+        delta = o.noise_rel * float(np.abs(H).max()) * Z
+        geom_t = tr.geom
+        f_int = []
+        for g in (H + delta, H - delta):
+            resp = self.model.trial(g)
+            self.trials_total += 1
+            self._observe_trial(step, g, resp)
+            f_int.append(asm.internal_force(geom_t, resp.stress))
+        again = self.model.trial(H)
+        self.trials_total += 1
+        self._observe_trial(step, H, again)
+        f0 = asm.internal_force(geom_t, again.stress)
+        second = (f_int[0] + f_int[1] - 2.0 * f0)[asm.free_dofs]
+        sigma = float(np.linalg.norm(second)) / (np.sqrt(6.0) * ref) if ref > 0 else 0.0
+        self.noise = sigma
+        self.noise_history.append((step, sigma))
+        # the committed reaction is that of the state that commits (the re-solve)
+        tr.reaction_full = f0 - self._external(tr.x, tr.pressure)
 
     def _recheck(self, out: _Outcome, exact, step) -> _Trial | None:
         """Equilibrium at the converged increment with the exact response, or None."""
@@ -482,7 +571,10 @@ class Solver:
         self._step_trials += 1
 
     def _commit(self, tr: _Trial, step, substep, frac, cuts, t0) -> StepRecord:
+        stress_before = self.model.stress
         self.model.commit()
+        if self.secant is not None:
+            self.secant.commit(tr.H, stress_before, self.model.stress)
         self.observers.on_commit(CommitEvent(len(self.records),
                                              getattr(self.model, "diagnostics", {})))
         self._step_trials, self._step_xyz = 0, None
@@ -515,7 +607,9 @@ class Solver:
                     x_geom=self.x_geom,
                     last_du=last[0] if last else np.zeros(0), last_dw=last[1] if last else 0.0,
                     tangent_floor=self._floor if self._floor is not None else np.zeros(0),
-                    records=json.dumps([_record_dict(r) for r in self.records]))
+                    records=json.dumps([_record_dict(r) for r in self.records]),
+                    noise_history=np.array(self.noise_history, float).reshape(-1, 2),
+                    **(self.secant.state() if self.secant is not None else {}))
 
     def load_state(self, st: dict) -> None:
         """Continue from :meth:`state` (arrays as ``np.load`` gives them back)."""
@@ -532,6 +626,11 @@ class Solver:
             self._last_increment = (st["last_du"].copy(), float(st["last_dw"]))
         self.records = [StepRecord(**{**d, "reaction_top": np.array(d["reaction_top"])})
                         for d in json.loads(str(st["records"]))]
+        if "noise_history" in st and len(st["noise_history"]):
+            self.noise_history = [(int(a), float(b)) for a, b in st["noise_history"]]
+            self.noise = self.noise_history[-1][1]
+        if self.secant is not None:
+            self.secant.load_state(st)
 
     # ---- drivers -------------------------------------------------------------------------
     def solve_step(self, inc: Increment) -> list[StepRecord]:
@@ -588,11 +687,15 @@ class Solver:
                 raise
 
 
-def _anderson(xs: list, fs: list, x: np.ndarray, f: np.ndarray, depth: int) -> np.ndarray:
+def _anderson(xs: list, fs: list, x: np.ndarray, f: np.ndarray, depth: int,
+              noise: float = 0.0) -> np.ndarray:
     """Anderson-accelerated step (type II, mixing 1) from the iterate x and its Newton step f.
 
     With ΔX, ΔF the differences of the last ``depth`` iterates and steps, γ minimizes
     ||f − ΔF γ|| and the step becomes f − (ΔX + ΔF) γ (Walker & Ni 2011).
+    ``noise`` (η = σ̂ / rf, the material's noise relative to the current residual): columns of
+    ΔF within η·||f|| are noise and dropped, and γ is Tikhonov-regularized with
+    λ = η² · mean ||ΔF_j||², so that secants dominated by noise are not trusted.
     """
     xs.append(x.copy())
     fs.append(f.copy())
@@ -601,7 +704,15 @@ def _anderson(xs: list, fs: list, x: np.ndarray, f: np.ndarray, depth: int) -> n
         return f
     dF = np.diff(np.array(fs), axis=0).T
     dX = np.diff(np.array(xs), axis=0).T
-    gamma, *_ = np.linalg.lstsq(dF, f, rcond=None)
+    if noise > 0:
+        keep = np.linalg.norm(dF, axis=0) > noise * np.linalg.norm(f)
+        if not keep.any():
+            return f
+        dF, dX = dF[:, keep], dX[:, keep]
+        lam = noise ** 2 * float(np.mean(np.sum(dF ** 2, axis=0)))
+        gamma = np.linalg.solve(dF.T @ dF + lam * np.eye(dF.shape[1]), dF.T @ f)
+    else:
+        gamma, *_ = np.linalg.lstsq(dF, f, rcond=None)
     return f - (dX + dF) @ gamma
 
 

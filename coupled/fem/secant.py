@@ -1,0 +1,90 @@
+"""A secant Newton matrix for a material whose tangent is too stiff along the loading path.
+
+The eq. 9 tangent of an RVE is the contacts' elastic stiffness: along the direction a
+packing is being loaded it is 3–4× too stiff before the peak and more than 10× after it, so
+Newton with it contracts only linearly. Each Gauss point's matrix is softened along the
+increments it has seen, by a positive-definite rank-one correction per pair (s, y) of a
+strain increment s = sym(ΔH) and the stress change y = Δσ it caused:
+
+    D_N = D − (1 − α) (D:s) ⊗ (s:D) / (s:D:s),     α = clip(s:y / s:D:s, floor, 1),
+
+so that s:D_N:s = max(s:y, floor · s:D:s) — the secant's energy along s, never below the
+floor, never stiffer than D — and D_N stays positive definite (Cauchy–Schwarz in the D inner
+product). Pairs come from the last committed increment (the finite-increment secant of the
+step before) and from successive Newton trials of the current step (restore scheme: every
+trial starts from the same state, so a difference of two trials is a secant of the map
+∇Δu → σ). Pairs whose |s| is below ``min_rel`` of the increment are noise, not signal, and
+are dropped. The stress never sees D_N: converged states are the material's own.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from data_schema.invariants import symmetric
+
+
+def soften_along(D: np.ndarray, s: np.ndarray, y: np.ndarray, floor: float = 0.05,
+                 valid: np.ndarray | None = None) -> np.ndarray:
+    """One rank-one secant correction per point (see the module docstring).
+
+    D (n,3,3,3,3); s, y (n,3,3) (s symmetric); ``valid`` (n,) the points to correct.
+    """
+    Ds = np.einsum("nijkl,nkl->nij", D, s)
+    sD = np.einsum("nij,nijkl->nkl", s, D)
+    sDs = np.einsum("nij,nij->n", s, Ds)
+    sy = np.einsum("nij,nij->n", s, y)
+    ok = sDs > 0
+    if valid is not None:
+        ok &= valid
+    alpha = np.where(ok, np.clip(sy / np.where(ok, sDs, 1.0), floor, 1.0), 1.0)
+    c = np.where(ok, (1.0 - alpha) / np.where(ok, sDs, 1.0), 0.0)
+    return D - c[:, None, None, None, None] * np.einsum("nij,nkl->nijkl", Ds, sD)
+
+
+class SecantPairs:
+    """The (s, y) pairs of every Gauss point that shape its Newton matrix.
+
+    ``committed``: the last committed increment of each point and the stress change it
+    caused; ``trials``: the trials of the current step (∇Δu, σ), newest last, at most
+    ``depth`` of them. ``floor``: the softest the matrix may get along a pair, as a fraction
+    of D's own stiffness there; ``min_rel``: pairs with |s| < min_rel · max|∇Δu| are dropped.
+    """
+
+    def __init__(self, depth: int = 2, floor: float = 0.05, min_rel: float = 1e-2):
+        self.depth, self.floor, self.min_rel = int(depth), float(floor), float(min_rel)
+        self.committed = None          # (s (n,3,3), y (n,3,3))
+        self.trials = []               # [(H (n,3,3), stress (n,3,3))]
+
+    def add_trial(self, H: np.ndarray, stress: np.ndarray) -> None:
+        self.trials.append((H.copy(), stress.copy()))
+        del self.trials[:-(self.depth + 1)]
+
+    def commit(self, H: np.ndarray, stress_before: np.ndarray, stress_after: np.ndarray) -> None:
+        self.committed = (symmetric(H), stress_after - stress_before)
+        self.trials = []
+
+    def reset_trials(self) -> None:
+        """A new attempt (after a cut): the trials of a larger increment do not apply."""
+        self.trials = []
+
+    def matrix(self, D: np.ndarray) -> np.ndarray:
+        """D softened along the committed increment, then along the step's trial pairs."""
+        scale = max((float(np.abs(H).max()) for H, _ in self.trials[-1:]), default=0.0)
+        if self.committed is not None:
+            s, y = self.committed
+            size = np.abs(s).reshape(len(s), -1).max(axis=1)
+            D = soften_along(D, s, y, self.floor, valid=size > 0)
+            scale = scale or float(size.max())
+        for (H0, s0), (H1, s1) in zip(self.trials[:-1], self.trials[1:]):
+            s = symmetric(H1 - H0)
+            size = np.abs(s).reshape(len(s), -1).max(axis=1)
+            D = soften_along(D, s, s1 - s0, self.floor, valid=size >= self.min_rel * scale)
+        return D
+
+    def state(self) -> dict:
+        c = self.committed
+        return {"secant_s": c[0] if c else np.zeros(0), "secant_y": c[1] if c else np.zeros(0)}
+
+    def load_state(self, st: dict) -> None:
+        if "secant_s" in st and st["secant_s"].size:
+            self.committed = (st["secant_s"].copy(), st["secant_y"].copy())
