@@ -1,26 +1,35 @@
-"""What a coupled run leaves in its folder: results.nc, vtk/step_*.vtu, figures/*.png.
+"""What a coupled run leaves in its folder: results.nc, vtk/step_*.vtu + vtk/steps.pvd,
+figures/*.png.
 
-``results.nc`` (xarray, netCDF via h5netcdf), compression positive like the paper:
+``results.nc`` is the schema kind ``coupled_run_results`` (docs/data_schema.md: every
+variable, its dims, CF ``units`` and ``long_name``), compression positive like the paper:
 
-* per committed (sub)step ``step``: ``axial_strain``, ``axial_stress`` (nominal: top force /
-  initial top area, Pa), ``axial_stress_current`` (top force / current area),
-  ``volumetric_strain`` (−ΔV/V₀ of the specimen), ``confining``, ``newton_iterations``,
-  ``top_force`` (N);
-* tracked Gauss points (dim ``tracked``): ``tracked_gauss_point``, ``tracked_xyz``,
-  histories ``gp_stress`` (tension positive, as stored everywhere), ``gp_p``, ``gp_q``,
-  ``gp_eps_v``, ``gp_eps_q`` and the requested diagnostics ``gp_<name>``;
+* per committed (sub)step, dim ``step_index`` with coordinates ``step`` and
+  ``axial_strain``: ``axial_stress`` (nominal: top force / initial top area, Pa),
+  ``axial_stress_current`` (top force / current area), ``volumetric_strain`` (−ΔV/V₀ of the
+  specimen), ``confining``, ``newton_iterations``, ``top_force`` (N), ``substep``;
+* tracked Gauss points (dim ``tracked``): ``tracked_gauss_point``, histories ``gp_stress``
+  (tension positive, as stored everywhere), ``gp_p``, ``gp_q``, ``gp_eps_v``, ``gp_eps_q``
+  and the diagnostics ``gp_<name>`` the material provides;
 * Gauss-point fields at output steps (dim ``output_step``, ``gauss_point``):
-  ``field_<name>`` for the scene's ``outputs.fields``.
+  ``field_<name>`` for the scene's ``outputs.fields``, ``output_step_number``, ``node_xyz``,
+  ``node_displacement``.
+
+``vtk/steps.pvd`` is the ParaView time series of the ``.vtu`` files (time = load step).
 """
 from __future__ import annotations
 
+import os
 import pickle
 from pathlib import Path
+from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from .dem.homogenization import (deviatoric_strain, deviatoric_stress, mean_stress,
-                                 volumetric_strain)
+from data_schema import results_dataset
+from data_schema.invariants import (deviatoric_strain, deviatoric_stress, mean_stress,
+                                    volumetric_strain)
+
 from .fem import project_to_nodes
 from .fem.output import write_vtk
 from .scene import DIAGNOSTIC_FIELDS
@@ -45,6 +54,31 @@ def gauss_fields(solver, model, names) -> dict:
         elif n in DIAGNOSTIC_FIELDS and n in diag:
             out[n] = np.asarray(diag[n])
     return out
+
+
+def vtu_name(step: int) -> str:
+    """The VTK file of the fields of load step ``step``."""
+    return f"step_{step:05d}.vtu"
+
+
+PVD_NAME = "steps.pvd"
+
+
+def write_pvd(path: Path, files: list[tuple[float, str]]) -> None:
+    """A ParaView collection (``.pvd``): each (time, file relative to it) a time step.
+
+    Written beside and renamed into place, so a run killed at any moment leaves the previous
+    complete collection, never half a file."""
+    lines = ['<?xml version="1.0"?>',
+             '<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">',
+             "  <!-- femxdem: one step_*.vtu per field output; time = load step -->",
+             "  <Collection>"]
+    lines += [f'    <DataSet timestep="{t:g}" group="" part="0" file={quoteattr(f)}/>'
+              for t, f in files]
+    lines += ["  </Collection>", "</VTKFile>", ""]
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text("\n".join(lines))
+    os.replace(tmp, path)
 
 
 def auto_tracked(solver) -> list[int]:
@@ -133,41 +167,26 @@ class RunOutputs:
             pd[name] = nodal[:, 0] if flat.shape[1] == 1 else nodal
             mean = flat.reshape(self.spec.n_elements, 8, -1).mean(axis=1)
             cd[name] = mean[:, 0] if flat.shape[1] == 1 else mean
-        write_vtk(folder / f"step_{step:05d}.vtu", self.spec, solver.x, pd, cd)
+        write_vtk(folder / vtu_name(step), self.spec, solver.x, pd, cd)
+        # every step written so far (after a resume: those of the checkpoint, then the new)
+        write_pvd(folder / PVD_NAME, [(sn[0], vtu_name(sn[0])) for sn in self.snapshots])
 
     # -- files
     def dataset(self):
-        import xarray as xr
-        s = {k: np.asarray(v) for k, v in self.steps.items()}
-        units = {"axial_strain": "1", "axial_stress": "Pa", "axial_stress_current": "Pa",
-                 "volumetric_strain": "1", "confining": "Pa", "newton_iterations": "1",
-                 "top_force": "N", "step": "1", "substep": "1"}
-        data = {k: ("step_index", v, {"units": units[k]}) for k, v in s.items()}
-        tens = ("i", "j")
+        """results.nc as a schema Dataset (kind coupled_run_results): the arrays as kept."""
+        data = {k: np.asarray(v) for k, v in self.steps.items()}
         for name, hist in self.tracked_hist.items():
-            a = np.asarray(hist)
-            dims = ("step_index", "tracked") + tens[: a.ndim - 2] if a.ndim <= 4 else None
-            if name == "mean_rotation":
-                dims = ("step_index", "tracked", "i")
-            data[f"gp_{name}"] = (dims, a)
+            data[f"gp_{name}"] = np.asarray(hist)
         if self.snapshots:
-            out_steps = [sn[0] for sn in self.snapshots]
             for name in self.snapshots[0][1]:
-                a = np.asarray([sn[1][name] for sn in self.snapshots])
-                dims = ("output_step", "gauss_point") + (("i", "j") if a.ndim == 4 else
-                                                         ("i",) if a.ndim == 3 else ())
-                data[f"field_{name}"] = (dims, a)
-            data["output_step_number"] = ("output_step", np.asarray(out_steps))
-            data["node_xyz"] = (("output_step", "node", "xyz"),
-                                np.asarray([sn[2] for sn in self.snapshots]), {"units": "m"})
-            data["node_displacement"] = (("output_step", "node", "xyz"),
-                                         np.asarray([sn[3] for sn in self.snapshots]),
-                                         {"units": "m"})
-        data["tracked_gauss_point"] = ("tracked", np.asarray(self.tracked))
-        ds = xr.Dataset(data, attrs={"scene": self.scene.to_toml(), "convention":
-                                     "axial/volumetric quantities compression positive; "
-                                     "stress tensors tension positive"})
-        return ds
+                data[f"field_{name}"] = np.asarray([sn[1][name] for sn in self.snapshots])
+            data["output_step_number"] = np.asarray([sn[0] for sn in self.snapshots])
+            data["node_xyz"] = np.asarray([sn[2] for sn in self.snapshots])
+            data["node_displacement"] = np.asarray([sn[3] for sn in self.snapshots])
+        data["tracked_gauss_point"] = np.asarray(self.tracked)
+        return results_dataset(data, {"scene": self.scene.to_toml(), "convention":
+                                      "axial/volumetric quantities compression positive; "
+                                      "stress tensors tension positive"})
 
     def write_results(self):
         tmp = self.out / "results.nc.tmp"

@@ -204,7 +204,7 @@ class Scene:
 
     def __getattr__(self, section):
         try:
-            return _Section(section, self.data[section])
+            return Section(section, self.data[section])
         except KeyError:
             raise AttributeError(section) from None
 
@@ -223,7 +223,7 @@ class Scene:
         return "\n".join(lines)
 
 
-class _Section:
+class Section:
     def __init__(self, name, values):
         self._name, self._values = name, values
 

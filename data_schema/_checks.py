@@ -3,7 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .variables import Variable
+from .invariants import axial_deviator, axial_strain, stress_invariants
+from .variables import SCHEMA_VERSION, Variable, kinds, parse_version
 
 SYMMETRY_RTOL = 1e-6
 """Allowed asymmetry of symmetric tensors, relative to the row's largest |entry|:
@@ -11,7 +12,7 @@ SYMMETRY_RTOL = 1e-6
 symmetries ijkl<->jikl, ijkl<->ijlk)."""
 
 CONSISTENCY_RTOL = 1e-6
-"""Allowed mismatch of a history's invariants (p, q, deviator, ε_a) against the tensors they
+"""Allowed mismatch of stored invariants (p, q, deviator, ε_a) against the tensors they
 derive from, relative to the row's largest |tensor entry| (plus 1e-300 to allow zeros)."""
 
 BLOCK_ROWS = 65536
@@ -30,11 +31,20 @@ def _rows(mask: np.ndarray, row0: int) -> str:
     return f"{idx.size} row(s) (first row {row0 + idx[0]})"
 
 
+def as_rows(values: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    """(n, *shape) rows of values with one or more leading dims (they count in C order)."""
+    return values.reshape(-1, *shape) if values.ndim > len(shape) + 1 else values
+
+
 def value_problems(var: Variable, values: np.ndarray, row0: int = 0) -> list[str]:
-    """Problems of the values of ``var`` in rows ``row0 ..``: finiteness and symmetry."""
+    """Problems of the values of ``var`` in rows ``row0 ..``: finiteness and symmetry.
+
+    ``values`` is (n, *var.shape), or has more leading dims, flattened into rows.
+    """
     problems = []
-    if values.shape[0] == 0 or var.dtype != "float64":
+    if values.size == 0 or var.dtype != "float64":
         return problems
+    values = as_rows(values, var.shape)
     axes = tuple(range(1, values.ndim))
     finite = np.isfinite(values).all(axis=axes) if axes else np.isfinite(values)
     if var.finite and not finite.all():
@@ -65,62 +75,76 @@ def value_problems(var: Variable, values: np.ndarray, row0: int = 0) -> list[str
     return problems
 
 
-# ------------------------------------------------------------------ history invariants
-def stress_invariants(stress: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(p, q) of tension-positive stresses (..., 3, 3): p = -tr σ/3, q = sqrt(3/2 s:s)."""
-    stress = np.asarray(stress, dtype=float)
-    sym = 0.5 * (stress + np.swapaxes(stress, -1, -2))
-    tr = np.trace(sym, axis1=-2, axis2=-1)
-    dev = sym - tr[..., None, None] / 3.0 * np.eye(3)
-    return -tr / 3.0, np.sqrt(1.5 * np.einsum("...ij,...ij->...", dev, dev))
+def _text(value):
+    return value.decode() if isinstance(value, bytes) else value
 
 
-def volumetric_strain(strain: np.ndarray) -> np.ndarray:
-    """ε_v = -tr ε (compression positive) of tension-positive strains (..., 3, 3)."""
-    return -np.trace(np.asarray(strain, dtype=float), axis1=-2, axis2=-1)
-
-
-def axial_strain(strain: np.ndarray, axial_axis: int = 2) -> np.ndarray:
-    """ε_a = -ε[a, a] (compression positive) along ``axial_axis`` (0 x, 1 y, 2 z)."""
-    return -np.asarray(strain, dtype=float)[..., axial_axis, axial_axis]
-
-
-def deviator(stress: np.ndarray, axial_axis: int = 2) -> np.ndarray:
-    """σ_a - σ_r = -(σ[a,a] - mean of the two lateral normal stresses), compression positive."""
-    stress = np.asarray(stress, dtype=float)
-    diag = np.diagonal(stress, axis1=-2, axis2=-1)
-    lateral = [i for i in range(3) if i != axial_axis]
-    return -(diag[..., axial_axis] - 0.5 * (diag[..., lateral[0]] + diag[..., lateral[1]]))
-
-
-def history_consistency_problems(values: dict, axial_axis=None, row0: int = 0) -> list[str]:
-    """Problems of a history's invariants against its stress and strain tensors.
-
-    Checked: p and q (eq. 7) against stress; with ``axial_axis``, deviator against stress and
-    axial_strain against strain. volumetric_strain is not checked: it is -ΔV/V_0, equal to
-    -tr ε only to first order.
-    """
+def root_problems(attrs, expected_kind: str | None = None) -> tuple[list[str], bool]:
+    """Problems of the root attributes ``schema_version`` and ``kind`` (``expected_kind``:
+    the one the caller wants), and whether the file's minor version is newer than ours."""
     problems = []
+    newer_minor = False
+    version = _text(attrs.get("schema_version"))
+    if version is None:
+        problems.append(f"schema_version: expected root attribute (e.g. {SCHEMA_VERSION!r}), "
+                        "found none")
+    else:
+        try:
+            major, minor = parse_version(version)
+            ours = parse_version(SCHEMA_VERSION)
+            if major != ours[0]:
+                problems.append(f"schema_version: expected major version {ours[0]} "
+                                f"(this code reads {SCHEMA_VERSION}), found {version!r}")
+            newer_minor = major == ours[0] and minor > ours[1]
+        except ValueError as e:
+            problems.append(f"schema_version: {e}")
+    kind = _text(attrs.get("kind"))
+    if expected_kind is not None and kind is not None and kind != expected_kind:
+        problems.append(f"kind: expected {expected_kind!r}, found {kind!r}")
+    elif kind not in kinds():
+        problems.append(f"kind: expected one of {', '.join(kinds())}, found {kind!r}")
+    return problems, newer_minor
+
+
+# ------------------------------------------------------------------ invariants vs tensors
+INVARIANT_ROLES = ("stress", "strain", "p", "q", "deviator", "axial_strain")
+"""The names (after a kind's prefix) :func:`consistency_problems` reads."""
+
+
+def _row_scale(tensor: np.ndarray) -> np.ndarray:
+    return np.abs(tensor).max(axis=(-2, -1), initial=0.0) if tensor.size else np.zeros(0)
+
+
+def consistency_problems(values: dict, prefix: str = "", axial_axis=None,
+                         row0: int = 0) -> list[str]:
+    """Problems of stored invariants against the stress and strain they derive from.
+
+    ``values``: {name: rows}; the names checked are ``prefix`` + p, q (eq. 7, from
+    ``prefix`` + stress) and, with ``axial_axis``, deviator (σ_a - σ_r, from stress) and
+    axial_strain (from strain). A volumetric strain is not checked: -ΔV/V_0 equals -tr ε
+    only to first order.
+    """
+    stress, strain = values.get(prefix + "stress"), values.get(prefix + "strain")
     expected = {}
-    if "stress" in values:
-        s = np.asarray(values["stress"], float)
+    if stress is not None:
+        s = np.asarray(stress, float)
         p, q = stress_invariants(s)
-        scale = np.abs(s).max(axis=(-2, -1), initial=0.0) if s.size else np.zeros(0)
-        expected["p"] = (p, scale, "-tr(stress)/3 (compression positive)")
-        expected["q"] = (q, scale, "sqrt(3/2 dev(sym stress):dev(sym stress))")
+        expected["p"] = (p, _row_scale(s), f"-tr({prefix}stress)/3 (compression positive)")
+        expected["q"] = (q, _row_scale(s),
+                         f"sqrt(3/2 dev(sym {prefix}stress):dev(sym {prefix}stress))")
         if axial_axis is not None:
             a = int(axial_axis)
-            expected["deviator"] = (deviator(s, a), scale,
-                                    f"-(stress[{a},{a}] - mean lateral stress) "
+            expected["deviator"] = (axial_deviator(s, a), _row_scale(s),
+                                    f"-({prefix}stress[{a},{a}] - mean lateral stress) "
                                     "(compression positive)")
-    if "strain" in values:
-        e = np.asarray(values["strain"], float)
-        scale = np.abs(e).max(axis=(-2, -1), initial=0.0) if e.size else np.zeros(0)
-        if axial_axis is not None:
-            a = int(axial_axis)
-            expected["axial_strain"] = (axial_strain(e, a), scale,
-                                        f"-strain[{a},{a}] (compression positive)")
-    for name, (want, scale, formula) in expected.items():
+    if strain is not None and axial_axis is not None:
+        e = np.asarray(strain, float)
+        a = int(axial_axis)
+        expected["axial_strain"] = (axial_strain(e, a), _row_scale(e),
+                                    f"-{prefix}strain[{a},{a}] (compression positive)")
+    problems = []
+    for role, (want, scale, formula) in expected.items():
+        name = prefix + role
         if name not in values:
             continue
         got = np.asarray(values[name], float)

@@ -17,35 +17,22 @@ Readers use only rows < ``n_rows_committed`` and warn about any rows beyond it.
 from __future__ import annotations
 
 import contextlib
-import datetime as _dt
 import os
 import warnings
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 
 import h5py
 import numpy as np
 
 from . import _journal
 from ._checks import value_problems
-from .variables import SCHEMA_VERSION, Variable, get_kind, parse_version, variable
+from .errors import SchemaError
+from .variables import (SCHEMA_VERSION, Variable, get_kind, root_attrs, variable,
+                        version_compatible)
 
 N_ROWS_ATTR = "n_rows_committed"
 RESERVED_ATTRS = ("schema_version", "kind", "created", N_ROWS_ATTR)
 STRING_DTYPE = h5py.string_dtype("utf-8")
-
-
-class SchemaError(ValueError):
-    """Data or a file that does not conform to the schema; ``problems`` lists why."""
-
-    def __init__(self, message: str, problems: Sequence[str] = ()):
-        self.problems = list(problems) or [message]
-        super().__init__(message if not problems else
-                         message + "\n  - " + "\n  - ".join(self.problems))
-
-
-def utc_now() -> str:
-    """The ``created`` timestamp: ISO 8601, UTC, seconds."""
-    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
 
 
 # ------------------------------------------------------------------------- opening
@@ -78,19 +65,21 @@ def open_for_reading(path):
             yield f
 
 
-def _is_string(dtype) -> bool:
-    info = h5py.check_string_dtype(dtype)
-    return info is not None
+def is_string_dtype(dtype) -> bool:
+    """Whether an HDF5 dataset dtype holds strings."""
+    return h5py.check_string_dtype(dtype) is not None
 
 
-def _read_column(ds: h5py.Dataset, sel=slice(None)) -> np.ndarray:
-    if _is_string(ds.dtype):
-        out = ds.asstr()[sel]
-        return np.asarray(out, dtype=object)
+def read_column(ds: h5py.Dataset, sel=slice(None)) -> np.ndarray:
+    """Rows ``sel`` of a dataset; strings as an object array of str."""
+    if is_string_dtype(ds.dtype):
+        return np.asarray(ds.asstr()[sel], dtype=object)
     return ds[sel]
 
 
-def _attr(value):
+def decode_attr(value):
+    """An HDF5 attribute as a Python value (bytes and string arrays decoded, numpy scalars
+    as Python scalars)."""
     if isinstance(value, bytes):
         return value.decode("utf-8")
     if isinstance(value, np.ndarray) and value.dtype.kind in "SO":
@@ -103,7 +92,7 @@ def _attr(value):
 def read_attrs(path) -> dict:
     """Root attributes of a record file (schema_version, kind, created, user attrs, ...)."""
     with open_for_reading(path) as f:
-        return {k: _attr(v) for k, v in f.attrs.items()}
+        return {k: decode_attr(v) for k, v in f.attrs.items()}
 
 
 def n_rows(path) -> int:
@@ -265,9 +254,8 @@ class RecordWriter:
         # reused instead of leaking (the file would otherwise grow several-fold)
         with h5py.File(tmp, "w", libver=("v110", "latest"), fs_strategy="fsm",
                        fs_persist=True) as f:
-            f.attrs["schema_version"] = SCHEMA_VERSION
-            f.attrs["kind"] = self.kind
-            f.attrs["created"] = utc_now()
+            for key, value in root_attrs(self.kind).items():
+                f.attrs[key] = value
             _set_user_attrs(f, self._pending_attrs)
             for var in get_kind(self.kind).variables.values():
                 if not (var.required or var.name in self.diagnostics):
@@ -293,11 +281,11 @@ class RecordWriter:
         if _journal.rollback(self.path, self.durable):
             warnings.warn(f"{self.path}: rolled back an interrupted commit", stacklevel=3)
         with h5py.File(self.path, "r", locking=False) as f:
-            kind = _attr(f.attrs.get("kind"))
-            version = _attr(f.attrs.get("schema_version"))
+            kind = decode_attr(f.attrs.get("kind"))
+            version = decode_attr(f.attrs.get("schema_version"))
             if kind != self.kind:
                 raise SchemaError(f"{self.path}: kind is {kind!r}, writer is {self.kind!r}")
-            if version is None or parse_version(version)[0] != parse_version(SCHEMA_VERSION)[0]:
+            if version is None or not version_compatible(version):
                 raise SchemaError(f"{self.path}: schema_version {version!r} is not "
                                   f"compatible with {SCHEMA_VERSION}")
             n = int(f.attrs[N_ROWS_ATTR])
@@ -364,7 +352,8 @@ class RecordWriter:
     def set_pending(self, name: str, value, where=None) -> int:
         """Overwrite ``name`` in the buffered rows selected by ``where`` (all if None).
 
-        ``where`` as in :func:`read_records`. E.g. mark the converged iteration's solves:
+        ``where`` as in :func:`read_records`: {name: value | values} or a bool mask over the
+        buffered rows. E.g. mark the converged iteration's solves:
         ``w.set_pending("committed", True, where={"iteration": last})``.
         Returns the number of rows changed.
         """
@@ -376,7 +365,7 @@ class RecordWriter:
         if not self._buffer:
             return 0
         cols = self._buffer[0]
-        mask = _where_mask(cols, where, self.kind, len(cols[name]))
+        mask = _where_mask(cols, where, len(cols[name]))
         var = variable(name, self.kind)
         new = cols[name].copy()
         new[mask] = _as_rows(var, value)
@@ -481,8 +470,8 @@ def _fsync_path(path):
 
 
 # ------------------------------------------------------------------------- readers
-def _where_mask(columns: Mapping, where, kind: str, n: int) -> np.ndarray:
-    """Boolean row mask: ``where`` is None, a bool array, or {name: value | list | callable}."""
+def _where_mask(columns: Mapping, where, n: int) -> np.ndarray:
+    """Boolean row mask: ``where`` is None, a bool array, or {name: value | list of values}."""
     if where is None:
         return np.ones(n, bool)
     if not isinstance(where, Mapping):
@@ -494,9 +483,10 @@ def _where_mask(columns: Mapping, where, kind: str, n: int) -> np.ndarray:
     mask = np.ones(n, bool)
     for name, cond in where.items():
         col = columns[name]
-        if callable(cond):
-            m = np.asarray(cond(col), dtype=bool)
-        elif isinstance(cond, (list, tuple, set, np.ndarray)):
+        if callable(cond):  # would compare unequal to every row and select nothing
+            raise TypeError(f"where[{name!r}]: expected a value or a list of values, found a "
+                            "callable; pass a bool mask over the rows instead")
+        if isinstance(cond, (list, tuple, set, np.ndarray)):
             m = np.isin(col, list(cond))
         else:
             m = col == cond
@@ -507,17 +497,17 @@ def _where_mask(columns: Mapping, where, kind: str, n: int) -> np.ndarray:
 
 
 def read_records(path, variables: Sequence[str] | None = None,
-                 where: Mapping | np.ndarray | Callable | None = None,
+                 where: Mapping | np.ndarray | None = None,
                  rows: slice | None = None) -> dict[str, np.ndarray]:
     """Committed rows of a record file as {name: (n, *shape) array}.
 
     ``variables``: names to read (default every stored schema variable). ``rows``: a slice
     of committed rows. ``where``: {name: value} (equality), {name: [values]} (membership),
-    {name: callable(column) -> bool mask}, or a bool mask over the selected rows; the where
-    variables need not be among ``variables``. Strings come back as object arrays of str.
+    or a bool mask over the selected rows; the where variables need not be among
+    ``variables``. Strings come back as object arrays of str.
     """
     with open_for_reading(path) as f:
-        kind = _attr(f.attrs.get("kind"))
+        kind = decode_attr(f.attrs.get("kind"))
         k = get_kind(kind)
         if k.layout != "records":
             raise ValueError(f"{path} is a {kind} file ({k.layout}); use open_history")
@@ -536,8 +526,8 @@ def read_records(path, variables: Sequence[str] | None = None,
                 raise KeyError(f"{name!r} is not stored in {path}; stored: {', '.join(stored)}")
         sel = slice(*(rows or slice(None)).indices(n))
         count = len(range(sel.start, sel.stop, sel.step))
-        columns = {name: _read_column(f[name], sel) for name in wanted}
-    mask = _where_mask(columns, where, kind, count)
+        columns = {name: read_column(f[name], sel) for name in wanted}
+    mask = _where_mask(columns, where, count)
     return {name: columns[name][mask] for name in names}
 
 

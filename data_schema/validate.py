@@ -1,11 +1,14 @@
-"""The validator: record files (HDF5) and history files (netCDF) against the schema.
+"""The validator: record files (HDF5) and netCDF files (histories, run results) against the
+schema.
 
 ``femxdem validate FILE`` calls :func:`main_validate`. Checks: schema_version present and of
 the same major version; kind known; every required variable present; dims/shape, dtype and
 units right; row counts consistent with ``n_rows_committed``; values finite where they must
 be; symmetric tensors symmetric (tangent: major and minor) within ``SYMMETRY_RTOL`` of the
-row's max |entry|; history invariants consistent with stress and strain; no unknown
-variables (only a warning when the file has a newer minor version).
+row's max |entry|; stored invariants consistent with stress and strain; no unknown
+variables (only a warning when the file has a newer minor version). A path that is no data
+file of the schema at all (a directory, a missing file, another format) raises
+:class:`NotValidatable` with one line saying what is accepted.
 """
 from __future__ import annotations
 
@@ -18,10 +21,12 @@ from dataclasses import dataclass, field
 import h5py
 import numpy as np
 
-from ._checks import BLOCK_ROWS, dtype_matches, value_problems
-from .history import _dedupe, check_dataset_report
-from .records import N_ROWS_ATTR, SchemaError, _attr, _is_string, open_for_reading
-from .variables import SCHEMA_VERSION, get_kind, kinds, parse_version
+from ._checks import BLOCK_ROWS, dtype_matches, root_problems, value_problems
+from ._journal import journal_path
+from .datasets import check_dataset_report, dedupe_problems
+from .errors import NotValidatable, SchemaError
+from .records import N_ROWS_ATTR, decode_attr, is_string_dtype, open_for_reading
+from .variables import SCHEMA_VERSION, get_kind, kinds
 
 
 @dataclass
@@ -48,8 +53,32 @@ class ValidationReport:
                 + "\n  - ".join(self.problems))
 
 
+def accepted() -> str:
+    """What the validator takes, for messages: every kind with its files."""
+    return "; ".join(f"{k} ({get_kind(k).files})" for k in kinds())
+
+
+def _not_validatable(path: str, why: str) -> NotValidatable:
+    return NotValidatable(f"{path}: {why}; femxdem validate takes the data files of the "
+                          f"schema {SCHEMA_VERSION}, by kind: {accepted()}")
+
+
+def check_validatable(path) -> None:
+    """NotValidatable (one line: the path, why, what is accepted) unless ``path`` is an
+    existing HDF5/netCDF4 file."""
+    path = os.fspath(path)
+    if os.path.isdir(path):
+        raise _not_validatable(path, "is a directory, not a file")
+    if not os.path.exists(path):
+        raise _not_validatable(path, "no such file")
+    # a record file with an interrupted commit is read through its journal (open_for_reading)
+    if not h5py.is_hdf5(path) and not os.path.exists(journal_path(path)):
+        raise _not_validatable(path, "not an HDF5/netCDF4 file")
+
+
 def validate(path) -> list[str]:
-    """Problems of a record or history file (empty list = valid)."""
+    """Problems of a data file of the schema (empty list = valid); NotValidatable if the
+    path is no such file at all."""
     return validation_report(path).problems
 
 
@@ -62,17 +91,21 @@ def validate_or_raise(path) -> ValidationReport:
 
 
 def validation_report(path) -> ValidationReport:
-    """Validate ``path``; problems and warnings (rolled-back commits, ignored rows)."""
+    """Validate ``path``; problems and warnings (rolled-back commits, ignored rows).
+
+    Raises NotValidatable if ``path`` is no data file of the schema at all: a directory, a
+    missing file, not HDF5/netCDF4, or a file with neither a ``kind`` nor a
+    ``schema_version`` root attribute (e.g. a results.nc written before schema 1.2)."""
     path = os.fspath(path)
+    check_validatable(path)
     report = ValidationReport(path)
-    if not os.path.exists(path):
-        report.problems.append(f"{path}: file not found")
-        return report
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
             with open_for_reading(path) as f:
-                attrs = {k: _attr(v) for k, v in f.attrs.items()}
+                attrs = {k: decode_attr(v) for k, v in f.attrs.items()}
+                if "kind" not in attrs and "schema_version" not in attrs:
+                    raise _not_validatable(path, "no kind/schema_version root attribute")
                 report.kind = attrs.get("kind")
                 report.schema_version = attrs.get("schema_version")
                 layout = _layout(report.kind)
@@ -81,11 +114,11 @@ def validation_report(path) -> ValidationReport:
             if layout == "netcdf":
                 _check_netcdf(path, report)
             elif layout is None:
-                _check_root_attrs(attrs, report)
+                report.problems += root_problems(attrs)[0]
         except OSError as e:
             report.problems.append(f"{path}: not a readable HDF5/netCDF4 file ({e})")
     report.warnings += [str(w.message) for w in caught]
-    report.problems = _dedupe(report.problems)
+    report.problems = dedupe_problems(report.problems)
     return report
 
 
@@ -96,40 +129,9 @@ def _layout(kind):
         return None
 
 
-def _check_root_attrs(attrs: dict, report: ValidationReport) -> bool:
-    """Version and kind; False if the file cannot be checked further."""
-    version = attrs.get("schema_version")
-    if version is None:
-        report.problems.append(f"schema_version: expected root attribute (e.g. "
-                               f"{SCHEMA_VERSION!r}), found none")
-    else:
-        try:
-            major, _ = parse_version(version)
-            if major != parse_version(SCHEMA_VERSION)[0]:
-                report.problems.append(
-                    f"schema_version: expected major version {parse_version(SCHEMA_VERSION)[0]}"
-                    f" (this code reads {SCHEMA_VERSION}), found {version!r}")
-        except ValueError as e:
-            report.problems.append(f"schema_version: {e}")
-    kind = attrs.get("kind")
-    if kind not in kinds():
-        report.problems.append(f"kind: expected one of {', '.join(kinds())}, found {kind!r}")
-        return False
-    return True
-
-
-def _newer_minor(version) -> bool:
-    try:
-        major, minor = parse_version(version)
-    except (ValueError, TypeError):
-        return False
-    ours = parse_version(SCHEMA_VERSION)
-    return major == ours[0] and minor > ours[1]
-
-
 def _check_record_file(f: h5py.File, attrs: dict, report: ValidationReport):
-    if not _check_root_attrs(attrs, report):
-        return
+    problems, newer_minor = root_problems(attrs)
+    report.problems += problems
     k = get_kind(report.kind)
     for key in ("created",):
         if key not in attrs:
@@ -151,7 +153,7 @@ def _check_record_file(f: h5py.File, attrs: dict, report: ValidationReport):
         if name not in k.variables:
             msg = (f"{name}: unknown variable for kind {report.kind!r} (schema "
                    f"{SCHEMA_VERSION}); allowed: {', '.join(k.variables)}")
-            if _newer_minor(report.schema_version):
+            if newer_minor:
                 report.warnings.append(msg)
             else:
                 report.problems.append(msg)
@@ -171,9 +173,9 @@ def _check_record_file(f: h5py.File, attrs: dict, report: ValidationReport):
         elif obj.shape[0] > n:
             report.warnings.append(f"{name}: {obj.shape[0] - n} row(s) beyond "
                                    f"{N_ROWS_ATTR}={n} (an unfinished write); ignored")
-        if not dtype_matches(var, obj.dtype, _is_string):
+        if not dtype_matches(var, obj.dtype, is_string_dtype):
             report.problems.append(f"{name}: expected dtype {var.dtype}, found {obj.dtype}")
-        units = _attr(obj.attrs.get("units"))
+        units = decode_attr(obj.attrs.get("units"))
         if units != var.units:
             report.problems.append(f"{name}: expected units {var.units!r}, found {units!r}")
         if len(report.problems) == before:
@@ -200,20 +202,28 @@ def _check_netcdf(path, report: ValidationReport):
 
 
 def main_validate(argv=None) -> int:
-    """``femxdem validate FILE...``: print a line per file; 0 if all valid, else 1."""
+    """``femxdem validate FILE...``: print a line per file; 0 if all valid, 1 if one is
+    invalid, 2 if one is no data file at all (one error line on stderr for it)."""
     parser = argparse.ArgumentParser(prog="femxdem validate",
                                      description="Check data files against the femxdem "
                                                  f"data schema {SCHEMA_VERSION}.")
     parser.add_argument("files", nargs="+", metavar="FILE")
     parser.add_argument("-q", "--quiet", action="store_true", help="do not print warnings")
     args = parser.parse_args(sys.argv[1:] if argv is None else list(argv))
-    ok = True
+    status = 0
     for path in args.files:
-        report = validation_report(path)
+        try:
+            report = validation_report(path)
+        except NotValidatable as e:
+            sys.stdout.flush()
+            print(f"femxdem validate: error: {e}", file=sys.stderr)
+            status = 2
+            continue
         print(report.summary())
         if not args.quiet:
             for w in report.warnings:
                 print(f"{path}: warning: {w}", file=sys.stderr)
-        ok &= report.valid
+        if not report.valid:
+            status = max(status, 1)
     sys.stdout.flush()
-    return 0 if ok else 1
+    return status

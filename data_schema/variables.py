@@ -12,15 +12,19 @@ Conventions (fixed here, for every file the project writes):
   ``grad_du[i, j] = d(Δu_i)/d(x_j)``; ``tangent[i, j, k, l] = dσ_ij / d(∇Δu)_kl``.
 * Every variable has a leading row dimension in files: ``record`` for a record file
   (one row per RVE solve) and ``increment`` for a history file (one row per increment).
+  The results of a coupled run (``coupled_run_results``) hold several row dimensions
+  (``step_index``, ``tracked``, ``output_step``, ...): each variable names its own.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+import datetime as _dt
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-SCHEMA_VERSION = "1.1"
-"""Schema version "major.minor": minor releases only add variables; major ones break."""
+SCHEMA_VERSION = "1.2"
+"""Schema version "major.minor": minor releases only add variables and kinds; major ones
+break. 1.1: optional ``tangent_before``; 1.2: kind ``coupled_run_results``."""
 
 DTYPES = ("float64", "int64", "bool", "str")
 TENSOR_DIMS = ("i", "j", "k", "l")
@@ -39,12 +43,17 @@ class Variable:
     finite: bool = False     # values must be finite (no NaN/inf) in every stored row
     symmetric: bool = False  # rank 2: X_ij = X_ji; rank 4: major and minor symmetric
     equation: str = ""       # paper equation, e.g. "eq. 9"
+    file_dims: tuple[str, ...] = ()  # every dim in files when not (kind.row_dim, *dims)
+    coordinate: bool = False  # stored as a (CF auxiliary) coordinate, not a data variable
 
     def __post_init__(self):
         if self.dtype not in DTYPES:
             raise ValueError(f"{self.name}: dtype must be one of {DTYPES}, got {self.dtype!r}")
         if len(self.shape) > len(TENSOR_DIMS):
             raise ValueError(f"{self.name}: at most {len(TENSOR_DIMS)} tensor dimensions")
+        if self.file_dims and len(self.file_dims) <= len(self.shape):
+            raise ValueError(f"{self.name}: file_dims {self.file_dims} leave no row dimension "
+                             f"before the per-row shape {self.shape}")
 
     @property
     def dims(self) -> tuple[str, ...]:
@@ -62,17 +71,24 @@ class Kind:
     """A record kind: its row dimension, the file layout and its variables."""
 
     name: str
-    row_dim: str          # "record" or "increment"
-    layout: str           # "records" (HDF5 via RecordWriter) or "netcdf" (xarray history)
+    row_dim: str          # "record", "increment" or "step_index": the dim rows are counted on
+    layout: str           # "records" (HDF5 via RecordWriter) or "netcdf" (xarray Dataset)
     description: str
     variables: dict       # name -> Variable, in storage order
+    files: str = ""       # the files of this kind, e.g. "rve_log.h5"
+    text_attr: str = "description"  # the variable attribute holding its description
+    invariant_groups: tuple[str, ...] = ()  # name prefixes whose p, q, ... derive from stress
+
+    def file_dims(self, var: Variable) -> tuple[str, ...]:
+        """The dims of ``var`` in files: leading row dims, then its tensor dims."""
+        return var.file_dims or (self.row_dim, *var.dims)
 
 
 # --------------------------------------------------------------------------- definitions
 def _v(name, shape, dtype, units, description, required=True, finite=False,
-       symmetric=False, equation=""):
+       symmetric=False, equation="", file_dims=(), coordinate=False):
     return Variable(name, tuple(shape), dtype, units, description, required, finite,
-                    symmetric, equation)
+                    symmetric, equation, tuple(file_dims), coordinate)
 
 
 def _diagnostics(when: str, suffix: str = "", state_only: bool = False):
@@ -167,12 +183,86 @@ _RVE_HISTORY = [
     *_diagnostics("at the increment"),
 ]
 
+# coupled_run_results (results.nc): the run's row dims. step_index: one row per committed
+# (sub)step, row 0 the initial state; tracked: the Gauss points whose histories are kept;
+# output_step: the steps whose fields were written; gauss_point, node: of the mesh.
+_STEP = ("step_index",)
+_GP = ("step_index", "tracked")
+_FIELD = ("output_step", "gauss_point")
+
+
+def _step_var(name, dtype, units, description, coordinate=False):
+    return _v(name, (), dtype, units, description, finite=dtype == "float64",
+              file_dims=_STEP, coordinate=coordinate)
+
+
+def _point_quantities(prefix: str, rows: tuple[str, ...], where: str, required: bool):
+    """Stress and its invariants (eqs. 6-8) and the diagnostics, ``prefix`` + name, over
+    the row dims ``rows`` (the diagnostics are optional in any case)."""
+    base = [
+        _v("stress", (3, 3), "float64", "Pa",
+           f"Cauchy stress {where}, tension positive", finite=True, equation="eq. 6"),
+        _v("p", (), "float64", "Pa", f"mean stress p = -tr(σ)/3 {where}, compression positive",
+           finite=True, equation="eq. 7"),
+        _v("q", (), "float64", "Pa",
+           f"deviatoric stress q = sqrt(3/2 s:s), s = dev sym σ, {where}; >= 0",
+           finite=True, equation="eq. 7"),
+        _v("eps_v", (), "float64", "1",
+           f"volumetric strain ε_v = -tr ε of the accumulated small strain {where}, "
+           "compression positive", finite=True, equation="eq. 8"),
+        _v("eps_q", (), "float64", "1",
+           f"deviatoric strain ε_q = sqrt(2/3 e:e), e = dev ε, {where}; >= 0",
+           finite=True, equation="eq. 8"),
+    ]
+    return [replace(var, name=prefix + var.name, required=required and var.required,
+                    file_dims=rows + var.dims)
+            for var in base + _diagnostics(where)]
+
+
+_COUPLED_RUN_RESULTS = [
+    _step_var("step", "int64", "",
+              "load step of the row (0: the initial state); the sub-steps of a cut step "
+              "share it", coordinate=True),
+    _step_var("substep", "int64", "", "sub-step within the load step (0 unless it was cut)"),
+    _step_var("axial_strain", "float64", "1",
+              "nominal axial strain ε_a = -Δh/h_0 of the specimen, compression positive",
+              coordinate=True),
+    _step_var("axial_stress", "float64", "Pa",
+              "nominal axial stress σ_a = top platen force / initial top area, compression "
+              "positive (row 0: the confining pressure)"),
+    _step_var("axial_stress_current", "float64", "Pa",
+              "axial stress = top platen force / current top area, compression positive"),
+    _step_var("volumetric_strain", "float64", "1",
+              "volumetric strain ε_v = -ΔV/V_0 of the specimen, compression positive"),
+    _step_var("confining", "float64", "Pa",
+              "confining pressure on the lateral faces, compression positive"),
+    _step_var("newton_iterations", "int64", "",
+              "material evaluations (Newton trials) of the converged attempt"),
+    _step_var("top_force", "float64", "N",
+              "axial force of the top platen on the specimen, compression positive"),
+    _v("tracked_gauss_point", (), "int64", "",
+       "global index of each tracked Gauss point ([outputs].track)", file_dims=("tracked",)),
+    *_point_quantities("gp_", _GP, "at the tracked Gauss point", required=True),
+    _v("output_step_number", (), "int64", "", "load step of each field output",
+       file_dims=("output_step",)),
+    _v("node_xyz", (3,), "float64", "m", "mesh node coordinates at the field output",
+       finite=True, file_dims=("output_step", "node", "xyz")),
+    _v("node_displacement", (3,), "float64", "m",
+       "mesh node displacement since the start at the field output", finite=True,
+       file_dims=("output_step", "node", "xyz")),
+    *_point_quantities("field_", _FIELD, "at every Gauss point at the field output",
+                       required=False),
+]
+
 _KINDS: dict[str, Kind] = {}
 
 
 def register_kind(name: str, row_dim: str, layout: str, description: str,
-                  variables: list[Variable]) -> Kind:
-    """Add a record kind (the way the schema grows; a new kind is a minor version)."""
+                  variables: list[Variable], **options) -> Kind:
+    """Add a record kind (the way the schema grows; a new kind is a minor version).
+
+    ``options``: the optional fields of :class:`Kind` (files, text_attr, invariant_groups).
+    """
     if name in _KINDS:
         raise ValueError(f"kind {name!r} is already registered")
     if layout not in ("records", "netcdf"):
@@ -180,15 +270,23 @@ def register_kind(name: str, row_dim: str, layout: str, description: str,
     names = [v.name for v in variables]
     if len(set(names)) != len(names):
         raise ValueError(f"kind {name!r}: duplicate variable names")
-    kind = Kind(name, row_dim, layout, description, {v.name: v for v in variables})
+    kind = Kind(name, row_dim, layout, description, {v.name: v for v in variables},
+                **options)
     _KINDS[name] = kind
     return kind
 
 
 register_kind("rve_solve", "record", "records",
-              "one row per RVE solve (coupled log rve_log.h5, batch datasets)", _RVE_SOLVE)
+              "one row per RVE solve (coupled log rve_log.h5, batch datasets)", _RVE_SOLVE,
+              files="rve_log.h5, batch datasets")
 register_kind("rve_history", "increment", "netcdf",
-              "one row per increment of a pure-DEM element test (rve_test.nc)", _RVE_HISTORY)
+              "one row per increment of a pure-DEM element test (rve_test.nc)", _RVE_HISTORY,
+              files="rve_test.nc", invariant_groups=("",))
+# CF style: the description is the variable's long_name (no CF standard names exist for these)
+register_kind("coupled_run_results", "step_index", "netcdf",
+              "per committed step, tracked Gauss point and field output of a coupled run "
+              "(results.nc)", _COUPLED_RUN_RESULTS, files="results.nc", text_attr="long_name",
+              invariant_groups=("gp_", "field_"))
 
 
 # --------------------------------------------------------------------------- look-ups
@@ -233,6 +331,17 @@ def parse_version(version) -> tuple[int, int]:
     if len(parts) != 2 or not all(p.isdigit() for p in parts):
         raise ValueError(f"schema_version must be 'major.minor', got {text!r}")
     return int(parts[0]), int(parts[1])
+
+
+def utc_now() -> str:
+    """The ``created`` timestamp: ISO 8601, UTC, seconds."""
+    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+
+
+def root_attrs(kind: str) -> dict:
+    """The root attributes every file of ``kind`` starts with: version, kind, created."""
+    get_kind(kind)
+    return {"schema_version": SCHEMA_VERSION, "kind": kind, "created": utc_now()}
 
 
 def version_compatible(version) -> bool:

@@ -54,8 +54,8 @@ def test_registry_lookup_and_errors():
     assert v.shape == (3, 3, 3, 3) and v.units == "Pa" and v.dtype == "float64"
     assert v.required and v.finite and v.dims == ("i", "j", "k", "l")
     assert S.variable("fabric", "rve_history").equation == "eq. 14"
-    assert S.SCHEMA_VERSION == "1.1" and S.parse_version(S.SCHEMA_VERSION) == (1, 1)
-    assert set(S.kinds()) >= {"rve_solve", "rve_history"}
+    assert S.SCHEMA_VERSION == "1.2" and S.parse_version(S.SCHEMA_VERSION) == (1, 2)
+    assert set(S.kinds()) >= {"rve_solve", "rve_history", "coupled_run_results"}
     assert "void_ratio_before" in S.optional_names("rve_solve")
     assert "void_ratio_before" not in S.optional_names("rve_history")
     with pytest.raises(KeyError, match="unknown variable 'strss'.*allowed: run_id"):
@@ -112,8 +112,15 @@ def test_read_selection_where_and_rows(tmp_path):
             w.commit()
     got = S.read_records(path, ["stress", "step"], where={"committed": True})
     assert set(got) == {"stress", "step"} and len(got["step"]) == 6
-    got = S.read_records(path, ["step"], where={"step": [0, 2], "worker": lambda w: w == 1})
+    got = S.read_records(path, ["step"], where={"step": [0, 2], "worker": 1})
     assert got["step"].tolist() == [0, 0, 0, 2, 2, 2]
+    mask = S.read_records(path, ["worker"])["worker"] == 1
+    got = S.read_records(path, ["step"], where=mask)
+    assert got["step"].tolist() == [0] * 3 + [1] * 3 + [2] * 3
+    with pytest.raises(ValueError, match="bool mask"):
+        S.read_records(path, ["step"], where=lambda cols: cols)  # callables are not selections
+    with pytest.raises(TypeError, match="callable"):
+        S.read_records(path, ["step"], where={"worker": lambda w: w == 1})
     assert S.read_records(path, ["step"], rows=slice(6, 12))["step"].tolist() == [1] * 6
     with pytest.raises(KeyError, match="allowed"):
         S.read_records(path, ["strss"])
@@ -268,7 +275,8 @@ DEFECTS = {
     "unknown variable": (lambda f: f.create_dataset("stres", data=np.zeros((10, 3, 3))),
                          "stres", "unknown variable for kind 'rve_solve'"),
     "unknown kind": (lambda f: f.attrs.__setitem__("kind", "rve_solv"), "kind",
-                     "expected one of rve_solve, rve_history, found 'rve_solv'"),
+                     "expected one of rve_solve, rve_history, coupled_run_results, "
+                     "found 'rve_solv'"),
     "too few rows": (lambda f: f.attrs.__setitem__(S.N_ROWS_ATTR, 12), "stress",
                      "expected at least n_rows_committed=12 rows, found 10"),
     "asymmetric fabric": (lambda f: f["fabric"].__setitem__((1, 0, 1), 0.2), "fabric",
@@ -299,9 +307,21 @@ def test_newer_minor_tolerates_unknown_variables(tmp_path):
 
 
 def test_validate_not_a_file(tmp_path):
-    assert "not found" in S.validate(tmp_path / "nope.h5")[0]
+    """No data file at all: one line naming the path, why, and what validate takes."""
     (tmp_path / "junk.h5").write_text("not hdf5")
-    assert "not a readable" in S.validate(tmp_path / "junk.h5")[0]
+    with h5py.File(tmp_path / "plain.h5", "w") as f:  # HDF5, but no schema attributes
+        f["x"] = np.zeros(3)
+    for name, why in [("nope.h5", "no such file"), ("junk.h5", "not an HDF5/netCDF4 file"),
+                      ("plain.h5", "no kind/schema_version root attribute"),
+                      (".", "is a directory")]:
+        path = tmp_path / name
+        for call in (S.validate, S.validation_report, S.validate_or_raise):
+            with pytest.raises(S.NotValidatable) as err:
+                call(path)
+            msg = str(err.value)
+            assert "\n" not in msg and msg.startswith(f"{path}: {why}"), msg
+            assert all(k in msg for k in S.kinds()) and "results.nc" in msg, msg
+    assert issubclass(S.NotValidatable, S.SchemaError)
 
 
 def test_main_validate_output_and_exit_codes(tmp_path, capsys):
@@ -365,7 +385,7 @@ def test_history_dataset_round_trip_netcdf(tmp_path):
     data = ctc_history()
     data["fabric"] = np.broadcast_to(np.eye(3) / 3, (6, 3, 3))
     data["dem_steps"] = np.arange(6) * 100
-    data["deviator"] = S.deviator(data["stress"])
+    data["deviator"] = S.axial_deviator(data["stress"])
     ds = S.history_dataset(data, {"scene": "ctc", "rve_id": "a1b2"})
     assert ds["stress"].dims == ("increment", "i", "j") and ds["p"].dims == ("increment",)
     assert ds.attrs["kind"] == "rve_history" and ds.attrs["schema_version"] == S.SCHEMA_VERSION

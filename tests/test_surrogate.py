@@ -7,6 +7,7 @@ spin), random strain paths from an isotropic -100 kPa state.
 from __future__ import annotations
 
 import json
+import re
 import shutil
 
 import h5py
@@ -172,7 +173,7 @@ def test_same_seed_same_model(dataset, tmp_path):
 def test_model_records_schema_and_hash(dataset, tmp_path):
     r = train([dataset], tmp_path / "m.pt", seed=0, **FAST)
     pred = Predictor.load(r.model)
-    assert pred.schema_version == S.SCHEMA_VERSION == "1.1"
+    assert pred.schema_version == S.SCHEMA_VERSION
     assert pred.data_hash == load_training_data([dataset]).data_hash == r.data_hash
     assert len(pred.data_hash) == 64
     # the hash is of the data, not of the file: a copy under another name, made at another
@@ -183,10 +184,10 @@ def test_model_records_schema_and_hash(dataset, tmp_path):
     assert load_training_data([other]).data_hash != pred.data_hash
     assert load_training_data([dataset, other]).data_hash != pred.data_hash
     content = torch.load(r.model, weights_only=True)
-    assert content["schema_version"] == "1.1" and content["data_hash"] == pred.data_hash
+    assert content["schema_version"] == S.SCHEMA_VERSION and content["data_hash"] == pred.data_hash
     assert content["training"]["files"] and content["validation"]["model"]
     pred.check_schema("1.0")
-    with pytest.raises(ValueError, match=r"2\.0.*1\.1"):
+    with pytest.raises(ValueError, match=r"2\.0.*" + re.escape(S.SCHEMA_VERSION)):
         pred.check_schema("2.0")
 
 
@@ -196,7 +197,8 @@ def test_refuses_other_schema_version(dataset, tmp_path, capsys):
     shutil.copy(dataset, bad)
     with h5py.File(bad, "r+") as f:
         f.attrs["schema_version"] = "2.0"
-    with pytest.raises(ValueError, match=r"v2\.h5: schema_version 2\.0 is not supported.*1\.1"):
+    with pytest.raises(ValueError, match=r"v2\.h5: schema_version 2\.0 is not supported.*"
+                       + re.escape(S.SCHEMA_VERSION)):
         load_training_data([dataset, bad])
     with pytest.raises(ValueError, match="schema_version 2.0"):
         train([bad], tmp_path / "m.pt", **FAST)
@@ -210,7 +212,7 @@ def test_refuses_other_schema_version(dataset, tmp_path, capsys):
     content = torch.load(tmp_path / "ok.pt", weights_only=True)
     content["schema_version"] = "2.0"
     torch.save(content, tmp_path / "v2.pt")
-    with pytest.raises(ValueError, match=r"1\.1 is not compatible.*schema 2\.0"):
+    with pytest.raises(ValueError, match=re.escape(S.SCHEMA_VERSION) + r" is not compatible.*schema 2\.0"):
         Predictor.load(tmp_path / "v2.pt")
 
 
@@ -272,6 +274,7 @@ def test_guard(trained, dataset):
 # ---------------------------------------------------------------- the command
 def test_main_train_writes_model_curves_metrics(dataset, tmp_path, capsys):
     out = tmp_path / "run" / "model.pt"
+    out.parent.mkdir()          # train creates no folders outside the current directory
     rc = main_train([str(dataset), "--out", str(out), "--members", "2", "--epochs", "30",
                      "--seed", "1", "--rotations", "1"])
     assert rc == 0

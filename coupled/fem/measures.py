@@ -8,8 +8,11 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 
-from ..invariants import (deviatoric_strain, deviatoric_stress, mean_stress,  # noqa: F401
-                          volumetric_strain)
+# the invariants of eqs. 7-8 have one home, below every package; re-exported from here for
+# coupled.fem's public API
+from data_schema.invariants import (deviatoric_strain, deviatoric_stress,  # noqa: F401
+                                    mean_stress, volumetric_strain)
+
 from .element import HexS2Rule, volume_geometry
 from .mesh import Specimen
 
