@@ -9,6 +9,7 @@ ends with the numbers an uninterrupted run gives.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -25,6 +26,7 @@ from .fem import (LinearElastic, Solver, SolverOptions, axial_loading, cube_mesh
 from .outputs import RunOutputs
 from .log_hook import SolveLog
 from .pool import Assignment, RVEOptions, RVEPool, make_backend, state_file
+from .run_folder import RunFolder
 from .scene import Scene
 
 
@@ -93,29 +95,24 @@ class Run:
     """One coupled run in its folder; :meth:`execute` does the load steps."""
 
     def __init__(self, scene: Scene, out: Path, provide_packing: PackingProvider | None = None,
-                 resume: bool = False, log=print, predictor=None):
+                 resume: bool = False, log=print, predictor=None, overwrite: bool = False):
         self.scene, self.out, self.log = scene, Path(out), log
         self.resume = resume
         self.t_start = time.perf_counter()
-        self.out.mkdir(parents=True, exist_ok=True)
+        if predictor is not None and (scene.material.kind != "dem"
+                                      or scene.parallel.transport != "resident"):
+            raise ValueError("a surrogate warm start needs material.kind = 'dem' and "
+                             "parallel.transport = 'resident'")
+        # refuses another scene on resume, an existing run unless overwrite, an unwritable
+        # folder; writes scene.toml and run.json for a new run only (coupled/run_folder.py)
+        self.folder = RunFolder.prepare(self.out, scene, resume=resume, overwrite=overwrite)
         self.ckpt = self.out / "checkpoint"
-        if resume and not (self.ckpt / "state.npz").exists():
-            raise FileNotFoundError(f"--resume: no checkpoint in {self.ckpt}")
-        if not resume:
-            for stale in ("checkpoint", "vtk", "figures"):
-                shutil.rmtree(self.out / stale, ignore_errors=True)
-            for f in ("rve_log.h5", "rve_log.h5.journal", "results.nc", "summary.json"):
-                (self.out / f).unlink(missing_ok=True)
-        (self.out / "scene.toml").write_text(scene.to_toml())
         self.spec = build_specimen(scene)
         self.bc = build_bc(scene, self.spec)
         self.n_gauss = self.spec.n_elements * 8
         self.state0 = self._load_checkpoint() if resume else None
         self.model, self.rve_ids = self._build_material(provide_packing)
         if predictor is not None:
-            if scene.material.kind != "dem" or scene.parallel.transport != "resident":
-                raise ValueError("a surrogate warm start needs material.kind = 'dem' and "
-                                 "parallel.transport = 'resident'")
             from .warm_start import WarmStartPool
             self.model = WarmStartPool(self.model, predictor)
             log("warm start: Newton iterates on the predictor, the DEM verifies every commit")
@@ -307,14 +304,15 @@ def solver_options(scene: Scene) -> SolverOptions:
                          secant_floor=sv.secant_floor,
                          noise_every=sv.noise_every if repeatable else 0,
                          noise_k=sv.noise_k, stagnation=sv.stagnation,
-                         noise_seed=scene.scene.seed)
+                         anderson_noise=sv.anderson_noise,
+                         anderson_restart=sv.anderson_restart, noise_seed=scene.scene.seed)
 
 
 def rve_options(scene: Scene) -> RVEOptions:
     """How the RVEs are driven, from the scene's [rve] section (validated there)."""
     r = scene.rve
     return RVEOptions(steps_per_strain=r.steps_per_strain, min_steps=r.min_steps,
-                      update=r.update, checkpoint_every=r.checkpoint_every,
+                      update=r.update, restore=r.restore, checkpoint_every=r.checkpoint_every,
                       diagnostics=scene.diagnostics)
 
 
@@ -324,5 +322,12 @@ def _hms(s: float) -> str:
 
 
 def run_scene(scene: Scene, out, provide_packing=None, resume=False, log=print,
-              predictor=None) -> dict:
-    return Run(scene, Path(out), provide_packing, resume, log, predictor).execute()
+              predictor=None, overwrite=False) -> dict:
+    run = Run(scene, Path(out), provide_packing, resume, log, predictor, overwrite=overwrite)
+    try:
+        return run.execute()
+    except KeyboardInterrupt:
+        # Ctrl-C: every committed step into results.nc (the CLI says where, and how to resume)
+        with contextlib.suppress(Exception):
+            run.outputs.write_results()
+        raise

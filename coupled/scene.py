@@ -106,6 +106,15 @@ SECTIONS: dict[str, list[Key]] = {
             "'incremental' applies only the correction from the previous trial's state "
             "(cheaper, but the committed state carries the iteration path: measured softer, "
             "see docs/results.md)", choices=("restore", "incremental")),
+        Key("restore", "str", "fork",
+            "update = 'restore': how a trial gets back to the start of the step. 'fork': each "
+            "worker keeps its RVEs at the committed state in a snapshot process and solves "
+            "every trial round in a forked copy-on-write child of it (exact: the committed "
+            "state in memory, bit for bit; ~10x cheaper than a checkpoint restore, no saveTmp "
+            "at commit; Linux). 'checkpoint': YADE's saveTmp/loadTmp in the worker (the "
+            "restored scene is deserialized: its trials differ from fork's by round-off). "
+            "'fork' falls back to 'checkpoint' where fork cannot be used; incremental updates "
+            "always use checkpoints (docs/dem.md, Restores)", choices=("fork", "checkpoint")),
         Key("checkpoint_every", "int", 1, "update = 'incremental': commits between the RVEs' "
             "in-memory checkpoints (a checkpoint costs ~80 DEM steps; a restore after a cut "
             "step replays the committed increments since the last one, so <= 1000 bounds the "
@@ -158,6 +167,10 @@ SECTIONS: dict[str, list[Key]] = {
             "noise_k·σ̂ (and cut a step only above that band)", lo=0.0, hi=10.0),
         Key("stagnation", "int", 3, "iterations of progress below σ̂ that make a tail "
             "stagnant", lo=1, hi=50),
+        Key("anderson_noise", "bool", True, "once σ̂ is known: drop Anderson secants within "
+            "the noise and regularize the mixing with σ̂²"),
+        Key("anderson_restart", "float", 0.0, "restart the Anderson history when the residual "
+            "rises by more than this factor (0: never)", lo=0.0, hi=10.0),
     ],
     "parallel": [
         Key("backend", "str", "local", "where RVEs live: local processes, MPI ranks, or this "

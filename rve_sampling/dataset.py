@@ -19,9 +19,13 @@ from pathlib import Path
 
 import numpy as np
 
+from data_schema import n_rows, read_attrs
+
+from coupled.errors import UserError
 from coupled.log_hook import SolveLog
 from coupled.observers import CommitEvent, TrialEvent
 from coupled.pool import Assignment, RVEOptions, RVEPool, make_backend, state_file
+from coupled.run_folder import check_new_output, check_writable, table_differences
 from coupled.scene import (DIAGNOSTIC_FIELDS, SECTIONS as SCENE_SECTIONS, Key, SceneError,
                            validate_table)
 
@@ -55,8 +59,8 @@ class _Spec:
         self.data = data
 
     def __getattr__(self, sec):
-        from coupled.scene import _Section
-        return _Section(sec, self.data[sec])
+        from coupled.scene import Section
+        return Section(sec, self.data[sec])
 
 
 def load_spec(path) -> _Spec:
@@ -81,6 +85,52 @@ def all_paths(spec) -> np.ndarray:
                                  path_id=i, increment_min=d.increment_min,
                                  increment_max=d.increment_max, rotation=d.rotation)
                      for i in range(d.paths)])
+
+
+RESUME_MAY_DIFFER = ("parallel.backend", "parallel.workers")
+"""A generation continues with any workers: the records are the same (tested)."""
+
+
+def prepare_output(spec, out, overwrite: bool = False) -> None:
+    """Check that ``out`` may receive the generation of ``spec``, before any DEM work: new;
+    or an interrupted generation of the same spec (continued from its checkpoint, or
+    started again without one); or, with ``overwrite``, any dataset (removed here with its
+    checkpoint). Refused always over another kind of file (a coupled run's rve_log.h5, a
+    netCDF file, anything else)."""
+    out = Path(out)
+    if out.exists() and not overwrite:
+        differ = table_differences(_stored_spec(out), spec.data, RESUME_MAY_DIFFER, "in the file")
+        if differ:
+            raise UserError(f"--out {out} is a dataset of another spec: {'; '.join(differ)}",
+                            "replace it with --overwrite or choose another --out")
+        if n_rows(out) >= spec.dataset.paths * spec.dataset.increments:
+            raise UserError(f"--out {out} is a complete dataset of this spec already",
+                            "generate it again with --overwrite or choose another --out")
+        check_writable(out.parent)
+        return
+    if out.exists():
+        _stored_spec(out)   # never replace another kind of file
+    check_new_output(out, overwrite, "a dataset")
+    for p in (out, Path(str(out) + ".journal")):
+        p.unlink(missing_ok=True)
+    shutil.rmtree(Path(str(out) + ".ckpt"), ignore_errors=True)
+
+
+def _stored_spec(out: Path) -> dict:
+    """The spec a dataset file was generated from; UserError if it is no dataset."""
+    if out.is_dir():
+        raise UserError(f"--out {out} is a folder, not a dataset file", "give an HDF5 file path")
+    try:
+        attrs = read_attrs(out)
+    except (OSError, ValueError):
+        attrs = {}
+    if attrs.get("kind") != "rve_solve" or "dataset_spec" not in attrs:
+        kind = attrs.get("kind")
+        what = ("a coupled run's solve log" if kind == "rve_solve" else
+                f"a {kind} file" if kind else "not an HDF5 file of femxdem records")
+        raise UserError(f"--out {out} is not a dataset ({what}); it would be replaced",
+                        "choose another --out")
+    return json.loads(attrs["dataset_spec"])
 
 
 def generate(spec, out: Path, log=print) -> dict:

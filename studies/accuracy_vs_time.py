@@ -119,7 +119,8 @@ def run_case(case: Case, out: Path, provide, log) -> Path:
         predictor = Predictor.load(case.surrogate)
         predictor.check_schema(SCHEMA_VERSION)
     t0 = time.perf_counter()
-    s = run_scene(sc, folder, provide, log=lambda m: None, predictor=predictor)
+    # a folder without a summary is a killed run of this case: start it again
+    s = run_scene(sc, folder, provide, log=lambda m: None, predictor=predictor, overwrite=True)
     log(f"  {case.label}: {time.perf_counter() - t0:.0f} s, {s['dem_steps']} DEM steps"
         + ("" if s["completed"] else f" — stopped: {s['failure']}"))
     return folder

@@ -69,7 +69,7 @@ def main(argv=None):
         out = Path(a.out) / re.sub(r"[^a-z0-9]+", "-", name.lower()).strip("-")
         print(f"== {name}: {steps} steps to eps_a = {100 * strain:.2f} %", flush=True)
         t0 = time.perf_counter()
-        s = run_scene(sc, out, provide, log=lambda m: print("  " + m, flush=True)
+        s = run_scene(sc, out, provide, overwrite=True, log=lambda m: print("  " + m, flush=True)
                       if m.startswith("step") and m.split()[1].split("/")[0].isdigit()
                       and int(m.split()[1].split("/")[0]) % 5 == 0 else None)
         with xr.open_dataset(out / "results.nc", engine="h5netcdf") as ds:

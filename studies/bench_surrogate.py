@@ -36,11 +36,11 @@ def main(argv=None) -> int:
     provide = packing_provider(log=lambda m: None)
     for name, pred in (("pure", None), ("surrogate", predictor)):
         print(f"== {name} run of {sc.scene.name}: {sc.loading.steps} steps", flush=True)
-        s = run_scene(sc, out / name, provide, predictor=pred,
+        s = run_scene(sc, out / name, provide, predictor=pred, overwrite=True,
                       log=lambda m: print("  " + m, flush=True) if m.startswith("run ") or
                       m.startswith(sc.scene.name) else None)
         print(f"   {s['wall_seconds']:.0f} s, {s['dem_solves']} DEM solves", flush=True)
-    r = compare(out / "pure", out / "surrogate", out / "compare")
+    r = compare(out / "pure", out / "surrogate", out / "compare", overwrite=True)
     print(r["verdict"])
     return 0
 

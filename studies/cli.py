@@ -1,12 +1,25 @@
-"""The ``femxdem`` command line: one subcommand per user task."""
+"""The ``femxdem`` command line: one subcommand per user task.
+
+Every error a user can cause or meet ends with one line on stderr,
+``femxdem COMMAND: error: <what, naming the file or key> — <what to do>``, and the exit code
+2 (bad input), 1 (a failure while working) or 130 (Ctrl-C); ``--debug`` (anywhere on the
+line, or FEMXDEM_DEBUG=1) shows the traceback instead. Nothing is overwritten unless
+``--overwrite`` says so (``run`` continues a run with ``--resume``).
+"""
 from __future__ import annotations
 
 import argparse
+import errno
 import os
+import re
+import shlex
 import sys
 from pathlib import Path
 
+from coupled.errors import UserError
 from rve_sampling.packing import packing_provider  # noqa: F401  (scripts import it from here)
+
+EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_INTERRUPTED = 2, 1, 130
 
 
 def _cmd_validate(args) -> int:
@@ -53,7 +66,8 @@ def _parse_overrides(items):
     for item in items or []:
         key, sep, value = item.partition("=")
         if not sep or "." not in key:
-            raise ValueError(f"--set expects section.key=value, got {item!r}")
+            raise UserError(f"--set expects section.key=value, got {item!r}",
+                            "e.g. --set loading.steps=10")
         try:
             out[key] = tomllib.loads(f"v = {value}")["v"]
         except tomllib.TOMLDecodeError:
@@ -61,24 +75,59 @@ def _parse_overrides(items):
     return out
 
 
+def _require_mpirun(args, what: str) -> None:
+    """parallel.backend = 'mpi' outside mpirun would stop in MPI with a traceback (or wait
+    for ranks that never come): say which command to use instead."""
+    from coupled.resources import mpi_world_size
+    if mpi_world_size() >= 2:
+        return
+    raise UserError(f"parallel.backend = 'mpi' needs at least 2 MPI ranks and {what} was not "
+                    "started by mpirun",
+                    f"run: mpirun -n K {_command_line(args)} (rank 0 the FEM, K-1 ranks the "
+                    "RVEs; as root add --allow-run-as-root), or --set parallel.backend=local")
+
+
+def _command_line(args, drop=(), add=()) -> str:
+    """The command as the user typed it (``femxdem run ...``), without the words ``drop``
+    and with the words ``add``: the command to suggest."""
+    prog = sys.argv[0] if Path(sys.argv[0]).name == "femxdem" else "femxdem"
+    return shlex.join([prog, *(a for a in args.argv if a not in drop), *add])
+
+
 def _cmd_run(args) -> int:
+    from coupled.resources import check_resources
+    from coupled.run_folder import RunFolder
     from coupled.scene import load_scene
     scene = load_scene(args.scene, _parse_overrides(args.set))
     if scene.parallel.backend == "mpi":
+        _require_mpirun(args, "femxdem run")
         from mpi4py import MPI
         if MPI.COMM_WORLD.Get_rank() > 0:
             from coupled.pool import mpi_worker_loop
             mpi_worker_loop()
             return 0
-    from coupled.run import run_scene
     out = Path(args.out) if args.out else Path("runs") / scene.scene.name
-    predictor = None
-    if args.surrogate:
-        from data_schema import SCHEMA_VERSION
-        from surrogate import Predictor
-        predictor = Predictor.load(args.surrogate)
-        predictor.check_schema(SCHEMA_VERSION)
+    predictor = _load_predictor(args.surrogate) if args.surrogate else None
+    estimate = check_resources(scene, force=args.force)
+    # before any packing or DEM work; run.py prepares again and gets this same folder
+    RunFolder.prepare(out, scene, resume=args.resume, overwrite=args.overwrite)
+    print(estimate.text())
+    args.out_path = out  # from here on a Ctrl-C leaves something in it
+    from coupled.run import run_scene
     summary = run_scene(scene, out, packing_provider(), resume=args.resume, predictor=predictor)
+    _print_run_summary(out, summary)
+    return 0 if summary["completed"] else EXIT_FAILURE
+
+
+def _load_predictor(path):
+    from data_schema import SCHEMA_VERSION
+    from surrogate import Predictor
+    predictor = Predictor.load(path)
+    predictor.check_schema(SCHEMA_VERSION)
+    return predictor
+
+
+def _print_run_summary(out: Path, summary: dict) -> None:
     tb = summary["time_breakdown"]
     print(f"\n{out}: {summary['committed_substeps']} committed steps, peak sigma_a = "
           f"{summary['peak_axial_stress'] / 1e3:.1f} kPa, {summary['wall_seconds']:.1f} s "
@@ -87,12 +136,15 @@ def _cmd_run(args) -> int:
     figs = sorted((out / "figures").glob("*.png")) if (out / "figures").exists() else []
     if figs:
         print("figures:\n  " + "\n  ".join(str(f) for f in figs))
-    return 0 if summary["completed"] else 1
 
 
 def _cmd_dataset(args) -> int:
-    from rve_sampling.dataset import generate, load_spec
+    from rve_sampling.dataset import generate, load_spec, prepare_output
     spec = load_spec(args.spec)
+    if spec.parallel.backend == "mpi":
+        raise UserError(f"{args.spec}: [parallel].backend = 'mpi' is for femxdem run only",
+                        "use backend = 'local' (or 'serial') for a dataset")
+    prepare_output(spec, Path(args.out), overwrite=args.overwrite)
     s = generate(spec, Path(args.out))
     print(f"{args.out}: {s['records']} records ({s['paths']} paths x {s['increments']} "
           f"increments) in {s['seconds']:.1f} s")
@@ -101,20 +153,48 @@ def _cmd_dataset(args) -> int:
 
 def _cmd_compare(args) -> int:
     from .compare import compare
-    r = compare(args.pure, args.surrogate, args.out)
+    r = compare(args.pure, args.surrogate, args.out, overwrite=args.overwrite)
     print(r["verdict"])
     print(f"report: {Path(args.out) / 'report.html'}")
     return 0
 
 
+REPORT_FILES = ("report.md", "report.html", "figures", "rve_reference")
+"""What a report folder holds (rve_reference/ is the cache a later report reuses)."""
+
+
 def _cmd_report(args) -> int:
+    from coupled.run_folder import check_new_output
     from .report import report
-    r = report(args.runs, args.out, rve_ref=not args.no_rve_reference,
-               results_md=args.results_md, microstructure=not args.no_microstructure)
+    out = Path(args.out)
+    check_new_output(out, args.overwrite, "a report", own_names=REPORT_FILES)
+    created = not out.exists()
+    try:
+        r = report(args.runs, args.out, rve_ref=not args.no_rve_reference,
+                   results_md=args.results_md, microstructure=not args.no_microstructure)
+    except BaseException:
+        if created:  # no half-written report folder left behind
+            import shutil
+            shutil.rmtree(out, ignore_errors=True)
+        raise
     print(f"report: {r['report_html']} and {r['report_md']} ({len(r['figures'])} figures)")
     if args.results_md:
         print(f"updated the report block of {args.results_md}")
     return 0
+
+
+def _cmd_train(argv: list[str]) -> int:
+    """The trainer's own parser (surrogate/cli.py) plus --overwrite; the output and input
+    files are checked here, before any training."""
+    from surrogate.cli import build_parser as train_parser, main_train
+    from surrogate.train import check_inputs, check_output
+    ap = train_parser()
+    ap.add_argument("--overwrite", action="store_true",
+                    help="replace an existing model file (and its curves and metrics)")
+    args = ap.parse_args(argv)
+    check_inputs(args.files)
+    check_output(args.out, args.overwrite)
+    return main_train([a for a in argv if a != "--overwrite"])
 
 
 def _add_packing_args(p):
@@ -127,8 +207,15 @@ def _add_packing_args(p):
     g.add_argument("--radius-max", type=float, default=6e-3, help="m")
 
 
+def _add_overwrite(p, what: str):
+    p.add_argument("--overwrite", action="store_true", help=f"replace {what}")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="femxdem", description=__doc__)
+    ap = argparse.ArgumentParser(prog="femxdem", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--debug", action="store_true",
+                    help="show the traceback of an error (also after the command)")
     sub = ap.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("validate", help="check files against the data schema")
@@ -142,7 +229,13 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("run", help="a coupled FEM×DEM run of a scene (TOML)")
     p.add_argument("scene")
     p.add_argument("--out", help="run folder (default runs/<scene name>)")
-    p.add_argument("--resume", action="store_true", help="continue from the last checkpoint")
+    again = p.add_mutually_exclusive_group()
+    again.add_argument("--resume", action="store_true",
+                       help="continue from the last checkpoint (same scene only)")
+    again.add_argument("--overwrite", action="store_true",
+                       help="replace the run in --out (its files only)")
+    p.add_argument("--force", action="store_true",
+                   help="start even when the run needs more memory than is available")
     p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
                    help="override a scene value (repeatable), e.g. --set loading.steps=10")
     p.add_argument("--surrogate", metavar="MODEL.pt",
@@ -156,12 +249,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("pure")
     p.add_argument("surrogate")
     p.add_argument("--out", required=True)
+    _add_overwrite(p, "an existing comparison report in --out")
     p.set_defaults(func=_cmd_compare)
 
     p = sub.add_parser("report", help="section-4 report of coupled runs: curves against the "
                        "pure RVE, fields, two Gauss points, force chains, band angles, the paper's numbers")
     p.add_argument("runs", nargs="+", metavar="RUN_DIR", help="run folders of `femxdem run`")
     p.add_argument("--out", required=True, help="report folder (report.md, report.html, figures/)")
+    _add_overwrite(p, "an existing report in --out (its rve_reference/ cache is kept)")
     p.add_argument("--no-rve-reference", action="store_true",
                    help="skip the pure-RVE element tests (cached in OUT/rve_reference/)")
     p.add_argument("--no-microstructure", action="store_true",
@@ -172,7 +267,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("dataset", help="batch strain-path sampling on RVEs into an rve_solve file")
     p.add_argument("spec", help="dataset spec (TOML: [dataset], [rve], [parallel])")
-    p.add_argument("--out", required=True, help="HDF5 file; an interrupted one is continued")
+    p.add_argument("--out", required=True,
+                   help="HDF5 file; an interrupted one of the same spec is continued")
+    _add_overwrite(p, "an existing dataset in --out")
     p.set_defaults(func=_cmd_dataset)
 
     p = sub.add_parser("rve-test", help="pure-DEM element test (CTC, CTE, PBC) on one RVE")
@@ -189,19 +286,133 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-def main(argv=None) -> int:
-    argv = sys.argv[1:] if argv is None else list(argv)
-    if argv[:1] == ["train"]:  # the trainer has its own parser (and --help)
-        from surrogate.cli import main_train
-        return main_train(argv[1:])
-    args = build_parser().parse_args(argv)
+# ------------------------------------------------------------------- errors, in one place
+def explain(exc: BaseException) -> tuple[str, int]:
+    """(one line: what, naming the file or key — what to do; exit code) of an error."""
+    from coupled.scene import SceneError
+    from data_schema import SchemaError
+    from rve_sampling.packing import UnreachableTarget
+    full = _disk_full(exc)
+    if full:
+        return (f"disk full while writing {full} — free space, then start the command again "
+                "(a run: with --resume)", EXIT_FAILURE)
+    if isinstance(exc, UnreachableTarget):
+        return (f"{exc} — choose another [rve].void_ratio or a larger [rve].void_ratio_tol",
+                EXIT_BAD_INPUT)
+    if isinstance(exc, (UserError, SceneError, SchemaError, ValueError)):
+        # UserError: RunFolderError, ResourceError, ModelFileError, the checks of outputs;
+        # SceneError, SchemaError: scene keys and data files, named in their messages
+        return _one_line(exc), EXIT_BAD_INPUT
+    if isinstance(exc, OSError):
+        return _os_error(exc)
+    if isinstance(exc, RuntimeError):
+        return _one_line(exc), EXIT_FAILURE
+    return (f"internal error ({type(exc).__name__}: {_one_line(exc)}) — rerun with --debug "
+            "for the traceback and report it", EXIT_FAILURE)
+
+
+def _disk_full(exc: BaseException) -> str | None:
+    """The file being written when the disk filled up (None: not that), from the error or
+    the errors it came from; HDF5 reports it in its message, in any exception type."""
+    while exc is not None:
+        if isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT):
+            return exc.filename or "a file"
+        text = str(exc)
+        if f"errno = {errno.ENOSPC}," in text or "No space left on device" in text:
+            named = re.search(r"filename = '([^']+)'", text)
+            return named.group(1) if named else "a file"
+        exc = exc.__cause__ or exc.__context__
+    return None
+
+
+def _os_error(exc: OSError) -> tuple[str, int]:
+    name = exc.filename or "a file"
+    if isinstance(exc, FileNotFoundError):
+        return f"{name} not found — check the path", EXIT_BAD_INPUT
+    if isinstance(exc, IsADirectoryError):
+        return f"{name} is a folder, not a file — give a file", EXIT_BAD_INPUT
+    if isinstance(exc, PermissionError):
+        return f"permission denied: {name} — choose another path or make it writable", EXIT_FAILURE
+    return f"{name}: {exc.strerror or _one_line(exc)}", EXIT_FAILURE
+
+
+def _one_line(exc, most: int = 4) -> str:
+    """A multi-line message (a SchemaError's problems) as one line, the first ``most`` lines;
+    a traceback inside it (a worker's) as its last line, the error (--debug shows it all)."""
+    head, marker, trace = str(exc).partition("Traceback (most recent call last):")
+    if marker:
+        head += " " + ([t for t in trace.splitlines() if t.strip()] or [""])[-1].strip()
+    lines = [line.strip().removeprefix("- ") for line in head.splitlines() if line.strip()]
+    more = f"; ... ({len(lines) - most} more)" if len(lines) > most else ""
+    return ("; ".join(lines[:most]) + more).replace(":; ", ": ") if lines else type(exc).__name__
+
+
+def _interrupted(args) -> str:
+    """What a Ctrl-C left: for a run, the steps on disk and how to continue."""
+    out = getattr(args, "out_path", None)
+    if getattr(args, "command", "") == "dataset":
+        return (f"interrupted; the records committed so far are in {args.out} — start the same "
+                "command again to continue")
+    if out is None:
+        return "interrupted"
+    step, checkpoint = _committed_steps(out), _checkpoint_step(out)
+    where = (f"interrupted at step {step + 1}; results up to the last committed step "
+             f"({step}) are in {out}" if step else f"interrupted; no results in {out} yet")
+    again = ("--resume", "--overwrite")
+    if checkpoint is None:
+        return (f"{where}; no checkpoint yet, so --resume cannot continue — start again with: "
+                f"{_command_line(args, drop=again, add=['--overwrite'])}")
+    return (f"{where} (last checkpoint: step {checkpoint}); continue with: "
+            f"{_command_line(args, drop=again, add=['--resume'])}")
+
+
+def _committed_steps(out: Path) -> int:
+    """The last load step in out/results.nc (0 when there is none)."""
     try:
+        import h5py
+        with h5py.File(out / "results.nc", "r") as f:
+            return int(f["step"][()].max())
+    except (OSError, KeyError, ValueError):
+        return 0
+
+
+def _checkpoint_step(out: Path) -> int | None:
+    try:
+        import numpy as np
+        with np.load(out / "checkpoint" / "state.npz") as z:
+            return int(z["step_count"])
+    except (OSError, KeyError, ValueError):
+        return None
+
+
+def main(argv=None) -> int:
+    as_program = argv is None   # the femxdem command itself, not a call from Python
+    argv = sys.argv[1:] if argv is None else list(argv)
+    debug = "--debug" in argv or bool(os.environ.get("FEMXDEM_DEBUG"))
+    argv = [a for a in argv if a != "--debug"]
+    args = argparse.Namespace(command=argv[0] if argv else "", argv=argv)
+    try:
+        if args.command == "train":  # the trainer has its own parser (and --help)
+            return _cmd_train(argv[1:])
+        args = build_parser().parse_args(argv, namespace=args)
         return int(args.func(args) or 0)
-    except (ValueError, FileNotFoundError) as exc:  # bad input: SceneError is a ValueError
-        if os.environ.get("FEMXDEM_DEBUG"):
+    except KeyboardInterrupt:
+        if debug:
             raise
-        print(f"femxdem {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        print(f"\nfemxdem {args.command}: {_interrupted(args)}", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except Exception as exc:
+        if debug:
+            raise
+        message, code = explain(exc)
+        sys.stdout.flush()
+        print(f"femxdem {args.command}: error: {message}", file=sys.stderr)
+        if as_program and _disk_full(exc):
+            # HDF5 crashes at interpreter exit closing a file whose write failed (SIGSEGV):
+            # end as a kill would, which a run's files survive (journals, atomic renames)
+            sys.stderr.flush()
+            os._exit(code)
+        return code
 
 
 if __name__ == "__main__":

@@ -15,13 +15,49 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
+from coupled.errors import UserError
+from coupled.run_folder import AtomicFolder, check_new_output, require_run
 from data_schema import read_records
 
 from .plotting import figure, save
 
 
+RUN_NEEDS = ("results.nc", "summary.json")
+REPORT_FILES = ("report.md", "report.html", "curves.png")
+
+
+def check_inputs(pure_dir, surr_dir) -> None:
+    """Both folders are finished runs of the same mesh; UserError naming what is not."""
+    runs = [require_run(d, RUN_NEEDS) for d in (pure_dir, surr_dir)]
+    (a, ga), (b, gb) = ((r, _gauss_points(r)) for r in runs)
+    if ga != gb:
+        raise UserError(f"runs {a} and {b} have different meshes: {ga} vs {gb} Gauss points",
+                        "compare runs of the same [specimen]")
+
+
+def _gauss_points(run: Path) -> int | None:
+    """Gauss points of a run's mesh, from the scene its results.nc records (else from its
+    Gauss-point fields; None when it has neither)."""
+    import tomllib
+    from coupled.resources import GAUSS_POINTS_PER_ELEMENT, element_count
+    with _open_results(run) as ds:
+        text, fields = ds.attrs.get("scene"), ds.sizes.get("gauss_point")
+    if text is None:
+        return fields
+    spec = tomllib.loads(text)["specimen"]
+    return element_count(spec["shape"], spec["elements"]) * GAUSS_POINTS_PER_ELEMENT
+
+
+def _open_results(run: Path):
+    try:
+        return xr.open_dataset(run / "results.nc", engine="h5netcdf")
+    except (OSError, ValueError) as exc:
+        raise UserError(f"{run / 'results.nc'} cannot be read ({type(exc).__name__})",
+                        "is the run finished? compare finished runs") from None
+
+
 def _load(run: Path) -> dict:
-    with xr.open_dataset(run / "results.nc", engine="h5netcdf") as ds:
+    with _open_results(run) as ds:
         res = {k: ds[k].values for k in ds.data_vars}
     summary = json.loads((run / "summary.json").read_text())
     log = read_records(run / "rve_log.h5", ["step", "dem_steps", "used_predictor"]) \
@@ -36,10 +72,18 @@ def _per_step(log, key=None):
     return steps, np.array([log[key][log["step"] == s].sum() for s in steps])
 
 
-def compare(pure_dir, surr_dir, out) -> dict:
+def compare(pure_dir, surr_dir, out, overwrite: bool = False) -> dict:
+    """Write the report into ``out`` (through a folder beside it, renamed at the end: a
+    failure leaves no half-written report); refused before anything is written when the
+    inputs are not finished runs of one mesh, or ``out`` exists and not ``overwrite``."""
+    check_inputs(pure_dir, surr_dir)
+    check_new_output(out, overwrite, "a comparison report", own_names=REPORT_FILES)
     pure, surr = _load(Path(pure_dir)), _load(Path(surr_dir))
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    with AtomicFolder(out) as tmp:
+        return _write_report(pure, surr, tmp)
+
+
+def _write_report(pure: dict, surr: dict, out: Path) -> dict:
     pe, ps = pure["results"]["axial_strain"], pure["results"]["axial_stress"]
     se, ss = surr["results"]["axial_strain"], surr["results"]["axial_stress"]
     peak = float(np.max(ps))

@@ -73,7 +73,8 @@ def run_all(scale: str, runs_root: Path, only=None, launcher: str = "", log=prin
             log(f"{scene.stem}: completed in {out}, skipped")
             continue
         resume = (out / "checkpoint" / "state.npz").exists()
-        cmd = femxdem("run", scene, "--out", out, *(["--resume"] if resume else []),
+        # a folder without a checkpoint holds a run killed before its first one: start anew
+        cmd = femxdem("run", scene, "--out", out, *(["--resume"] if resume else ["--overwrite"]),
                       launcher=launcher)
         log(f"{scene.stem}: {'resuming' if resume else 'running'}: {shlex.join(cmd)}")
         t0 = time.perf_counter()

@@ -58,7 +58,7 @@ def compare(*, spe=1e5, steps=10, strain=0.01, update="restore", particles=300, 
                                       strain=strain, steps=steps))
     work = Path(work or tempfile.mkdtemp(prefix="single_element_"))
     t0 = time.perf_counter()
-    run_scene(sc, work, provide, log=lambda m: None)
+    run_scene(sc, work, provide, log=lambda m: None, overwrite=True)
     wall = time.perf_counter() - t0
     with xr.open_dataset(work / "results.nc", engine="h5netcdf") as ds:
         ea, q_fem = ds.axial_strain.values.copy(), ds.gp_q.values.mean(axis=1)

@@ -17,13 +17,18 @@ Keys (all required)::
     validation       validation errors (surrogate.metrics.errors), model and baseline
     history          learning curves: epoch, train_loss, val_loss
 
-Loaded with ``torch.load(weights_only=True)`` (no code is unpickled).
+Loaded with ``torch.load(weights_only=True)`` (no code is unpickled); a missing, foreign or
+malformed file raises :class:`ModelFileError` (a ValueError) naming it.
 """
 from __future__ import annotations
 
 import os
+import re
+import warnings
 
 import torch
+
+from coupled.errors import UserError
 
 from . import features as F
 from .model import Ensemble
@@ -46,22 +51,46 @@ def save_model(content: dict, path) -> None:
     os.replace(tmp, path)
 
 
+class ModelFileError(UserError):
+    """A model file that is missing or is not a femxdem model (the message names it)."""
+
+
 def read_model(path) -> tuple[dict, Ensemble]:
-    """(content, network) of a model file; ValueError if it is not a valid model file."""
+    """(content, network) of a model file; ModelFileError if it is missing or not one."""
     path = os.fspath(path)
     if not os.path.exists(path):
-        raise FileNotFoundError(path)
+        raise ModelFileError(f"model file {path} not found",
+                             "check the path (femxdem train DATA.h5 --out MODEL.pt writes one)")
+    if os.path.isdir(path):
+        raise ModelFileError(f"{path} is a folder, not a model file",
+                             "give the MODEL.pt written by femxdem train")
     try:
-        content = torch.load(path, map_location="cpu", weights_only=True)
+        with warnings.catch_warnings():  # torch warns about pickle protocols of foreign files
+            warnings.simplefilter("ignore")
+            content = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # unpickling errors come in many types
-        raise ValueError(f"{path}: not a femxdem surrogate model file ({exc})") from None
+        raise ModelFileError(f"{path}: not a femxdem surrogate model file "
+                             f"(torch cannot read it: {_load_failure(exc)})",
+                             "give the MODEL.pt written by femxdem train") from None
     return content, check_model(content, path)
+
+
+def _load_failure(exc: Exception) -> str:
+    """What torch.load found wrong, without its advice to load with weights_only=False
+    (which would run code from the file)."""
+    text = str(exc)
+    found = re.search(r"WeightsUnpickler error:\s*(.+?)(?:\n\s*\n|Check the documentation|$)",
+                      text, re.S)
+    if found:
+        text = found.group(1)
+    first = text.strip().splitlines()[0] if text.strip() else ""
+    return f"{type(exc).__name__}: {first[:200]}" if first else type(exc).__name__
 
 
 def check_model(content, where) -> Ensemble:
     """The network of a model dict; ValueError naming the first problem otherwise."""
     def bad(msg):
-        return ValueError(f"{where}: malformed surrogate model file: {msg}")
+        return ModelFileError(f"{where}: malformed surrogate model file: {msg}")
 
     if not isinstance(content, dict) or content.get("format") != FORMAT:
         raise bad(f"expected a dict with format {FORMAT!r}")

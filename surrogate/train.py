@@ -12,11 +12,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from coupled.errors import UserError
+from coupled.run_folder import check_new_output
+
 from . import features as F
 from .data import load_training_data, split_by_group
 from .metrics import assess
 from .model import Ensemble
-from .modelfile import save_model
+from .modelfile import ModelFileError, read_model, save_model
 from .predictor import Predictor
 
 RANGE_MARGIN = 0.05
@@ -44,6 +47,31 @@ class TrainReport:
     schema_version: str
     seconds: float
     history: dict            # epoch, train_loss, val_loss (mean over members)
+
+
+def check_inputs(paths) -> None:
+    """Every training file exists and is a file (UserError naming the first that is not)."""
+    for p in map(Path, paths):
+        if not p.exists():
+            raise UserError(f"data file {p} not found", "check the path")
+        if p.is_dir():
+            raise UserError(f"{p} is a folder, not a data file",
+                            "give rve_solve HDF5 files (femxdem dataset, a run's rve_log.h5)")
+
+
+def check_output(out, overwrite: bool) -> None:
+    """The model file ``out`` and its side files may be written, checked before training:
+    refused over another kind of file always, over a previous model unless ``overwrite``,
+    and under a missing folder that femxdem would not create (run_folder.check_parent)."""
+    out = Path(out)
+    if out.is_file():
+        try:
+            read_model(out)
+        except ModelFileError:
+            raise UserError(f"--out {out} is not a femxdem model file",
+                            "choose another --out: it would be replaced") from None
+    for p in (out, *side_paths(out)):
+        check_new_output(p, overwrite, "a femxdem model file and its curves and metrics")
 
 
 def side_paths(out) -> tuple[Path, Path]:
@@ -151,6 +179,7 @@ def train(paths, out, *, members: int = 5, epochs: int = 300, lr: float = 1e-2,
     if members < 2:
         raise ValueError(f"members must be >= 2 (the guard uses the ensemble's spread), "
                          f"got {members}")
+    check_inputs(paths)
     t0 = time.perf_counter()
     data = load_training_data(paths, committed_only=committed_only)
     tr, va = split_by_group(data.groups, val_fraction, seed)

@@ -110,7 +110,7 @@ def test_secant_softening_is_positive_definite_and_meets_the_secant():
 
 
 def test_secant_pairs_drop_increments_within_noise():
-    pairs = SecantPairs(min_rel=1e-2)
+    pairs = SecantPairs(depth=2, min_rel=1e-2)
     D = np.broadcast_to(np.eye(9).reshape(3, 3, 3, 3), (2, 3, 3, 3, 3)).copy()
     H = np.zeros((2, 3, 3))
     H[:, 2, 2] = -1e-3
@@ -128,6 +128,6 @@ def test_secant_matrix_needs_fewer_rounds():
     """Same noisy material, same noise rule: the secant Newton matrix takes fewer trials."""
     totals = {}
     for secant in (False, True):
-        s, spec = _solver(noise_every=2, secant=secant)
+        s, spec = _solver(noise_every=2, secant=secant, secant_trials=2)
         totals[secant] = sum(r.iterations for r in _load(s, spec))
     assert totals[True] < 0.8 * totals[False], totals

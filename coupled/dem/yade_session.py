@@ -68,7 +68,11 @@ def yade() -> _Yade:
         main = sys.modules.get("__main__")
         if main is not None and not isinstance(getattr(main, "__builtins__", builtins), type(builtins)):
             main.__builtins__ = builtins
-        import yade as _boot  # noqa: F401  (boots YADE)
+        # YADE prints its "Using python version" banner at import: once per worker otherwise
+        import contextlib
+        import io
+        with contextlib.redirect_stdout(io.StringIO()):
+            import yade as _boot  # noqa: F401  (boots YADE)
         _Y = _Yade()
     return _Y
 
@@ -203,3 +207,7 @@ class Scene:
         """The spheres of a ``yade.pack.SpherePack`` as bodies of this scene."""
         self._omega()
         sphere_pack.toSimulation(material=material)
+
+    def contact_count(self) -> int:
+        """The real interactions (contacts) of this scene (YADE ``interactions.countReal``)."""
+        return int(self._omega().interactions.countReal())

@@ -144,6 +144,9 @@ class SolverOptions:
     secant: bool = False
     secant_floor: float = 0.05
     secant_min_rel: float = 1e-2   # pairs with |s| below this of max|∇Δu| are noise
+    # trial pairs of the current step also soften the matrix (0: only the committed pair;
+    # measured on 300-particle RVEs: trial pairs, whose Δσ is mostly DEM noise, cost rounds)
+    secant_trials: int = 0
     # noise-aware convergence: every noise_every steps the residual noise σ̂ of the material
     # map is measured at the converged increment (±noise_rel·max|∇Δu| in seeded random
     # directions at every point; the part no tangent predicts); a tail whose rf is within
@@ -154,6 +157,11 @@ class SolverOptions:
     noise_k: float = 2.0
     stagnation: int = 3
     noise_seed: int = 1
+    # Anderson against the noise: drop ΔF columns within σ̂ and Tikhonov-regularize with σ̂²
+    # (anderson_noise), and restart the history when rf rises by more than this factor
+    # (anderson_restart; 0: never)
+    anderson_noise: bool = True
+    anderson_restart: float = 0.0
 
     def __post_init__(self):
         if self.criterion not in ("force", "disp", "both", "either"):
@@ -274,7 +282,8 @@ class Solver:
         self._verify = getattr(model, "verify", lambda grad_du: None)
         self._step_trials = 0       # trials of the current (sub)step, failed attempts included
         self._step_xyz = None       # its Gauss point coordinates at the start
-        self.secant = (SecantPairs(floor=self.opt.secant_floor, min_rel=self.opt.secant_min_rel)
+        self.secant = (SecantPairs(depth=self.opt.secant_trials, floor=self.opt.secant_floor,
+                                   min_rel=self.opt.secant_min_rel)
                        if self.opt.secant else None)
         self.noise = float("nan")   # σ̂: the latest measured residual noise (relative)
         self.noise_history: list[tuple[int, float]] = []   # (step, σ̂)
@@ -505,9 +514,10 @@ class Solver:
                                  x_t if (upd and o.pressure_stiffness) else None, p_end)
             delta = self._solve(K, res.R[asm.free_dofs])
             if o.anderson > 0:
-                if len(fh) > 1 and np.isfinite(self.noise) and fh[-1] > 1.2 * fh[-2]:
+                if o.anderson_restart and len(fh) > 1 and fh[-1] > o.anderson_restart * fh[-2]:
                     xs.clear(), fs.clear()    # the mixing made it worse: restart the history
-                eta = self.noise / res.rf if np.isfinite(self.noise) and res.rf > 0 else 0.0
+                eta = (self.noise / res.rf if o.anderson_noise and np.isfinite(self.noise)
+                       and res.rf > 0 else 0.0)
                 delta = _anderson(xs, fs, du[asm.free_dofs], delta, o.anderson, noise=eta)
             du[asm.free_dofs] += delta
             nu = np.linalg.norm(du)

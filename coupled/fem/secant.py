@@ -56,6 +56,8 @@ class SecantPairs:
         self.trials = []               # [(H (n,3,3), stress (n,3,3))]
 
     def add_trial(self, H: np.ndarray, stress: np.ndarray) -> None:
+        if self.depth <= 0:
+            return
         self.trials.append((H.copy(), stress.copy()))
         del self.trials[:-(self.depth + 1)]
 
