@@ -129,7 +129,9 @@ def _load_predictor(path):
 
 def _print_run_summary(out: Path, summary: dict) -> None:
     tb = summary["time_breakdown"]
-    print(f"\n{out}: {summary['committed_substeps']} committed steps, peak sigma_a = "
+    done = "all" if summary["completed"] else "not all"
+    print(f"\n{out}: {done} {summary['steps']} load steps done in "
+          f"{summary['committed_substeps']} committed (sub)steps, peak sigma_a = "
           f"{summary['peak_axial_stress'] / 1e3:.1f} kPa, {summary['wall_seconds']:.1f} s "
           f"(dem {tb['dem']:.1f}, fem {tb['fem']:.1f}, transport {tb['transport']:.1f}, "
           f"logging {tb['logging']:.1f}, other {tb['other']:.1f})")

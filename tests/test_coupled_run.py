@@ -79,7 +79,8 @@ def reference(tmp_path_factory, packing_cache):
     """The small scene on 2 local worker processes."""
     d = tmp_path_factory.mktemp("ref")
     out = femxdem("run", scene(d), "--out", d / "run")
-    assert "3 committed steps" in out, out
+    # measured: the third step of this scene is cut once (two sub-steps)
+    assert "all 3 load steps done in 4 committed (sub)steps" in out, out
     return d / "run"
 
 

@@ -105,7 +105,7 @@ def test_secant_softening_is_positive_definite_and_meets_the_secant():
     Dn = soften_along(D, s, y, floor=0.05)
     got = np.einsum("nij,nijkl,nkl->n", s, Dn, s) / sDs
     np.testing.assert_allclose(got[1:], 0.3, rtol=1e-10)
-    assert got[0] == pytest.approx(0.05)                          # floored, never negative
+    assert got[0] == pytest.approx(1.0)                           # softening: D untouched
     assert (np.linalg.eigvalsh(Dn.reshape(n, 9, 9)) > 0).all()
 
 
@@ -118,9 +118,11 @@ def test_secant_pairs_drop_increments_within_noise():
     H2 = H.copy()
     H2[0, 2, 2] -= 1e-4                                           # 10 % of |H|: kept
     H2[1, 2, 2] -= 1e-7                                           # 0.01 %: noise, dropped
-    pairs.add_trial(H2, np.zeros((2, 3, 3)))                      # no stress change: soft
+    y = np.zeros((2, 3, 3))
+    y[:, 2, 2] = 0.3 * (H2 - H)[:, 2, 2]                          # 30 % of D along s
+    pairs.add_trial(H2, y)
     Dn = pairs.matrix(D)
-    assert Dn[0, 2, 2, 2, 2] == pytest.approx(0.05)
+    assert Dn[0, 2, 2, 2, 2] == pytest.approx(0.3)
     assert Dn[1, 2, 2, 2, 2] == 1.0
 
 

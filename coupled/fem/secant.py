@@ -8,9 +8,11 @@ strain increment s = sym(ΔH) and the stress change y = Δσ it caused:
 
     D_N = D − (1 − α) (D:s) ⊗ (s:D) / (s:D:s),     α = clip(s:y / s:D:s, floor, 1),
 
-so that s:D_N:s = max(s:y, floor · s:D:s) — the secant's energy along s, never below the
-floor, never stiffer than D — and D_N stays positive definite (Cauchy–Schwarz in the D inner
-product). Pairs come from the last committed increment (the finite-increment secant of the
+so that s:D_N:s = s:y — the secant's energy along s, never stiffer than D — and D_N stays
+positive definite (Cauchy–Schwarz in the D inner product). A pair whose secant is below
+``floor`` of D's stiffness along it (at and after the peak, where s:y ≤ 0, or where the DEM
+noise swamps a small increment) is not trusted and leaves D as it is: measured on
+300-particle RVEs, softening the matrix there (to the floor) made steps after the peak fail. Pairs come from the last committed increment (the finite-increment secant of the
 step before) and from successive Newton trials of the current step (restore scheme: every
 trial starts from the same state, so a difference of two trials is a secant of the map
 ∇Δu → σ). Pairs whose |s| is below ``min_rel`` of the increment are noise, not signal, and
@@ -36,7 +38,9 @@ def soften_along(D: np.ndarray, s: np.ndarray, y: np.ndarray, floor: float = 0.0
     ok = sDs > 0
     if valid is not None:
         ok &= valid
-    alpha = np.where(ok, np.clip(sy / np.where(ok, sDs, 1.0), floor, 1.0), 1.0)
+    ratio = sy / np.where(ok, sDs, 1.0)
+    ok &= ratio >= floor            # softening or noise: not a secant to trust
+    alpha = np.where(ok, np.minimum(ratio, 1.0), 1.0)
     c = np.where(ok, (1.0 - alpha) / np.where(ok, sDs, 1.0), 0.0)
     return D - c[:, None, None, None, None] * np.einsum("nij,nkl->nijkl", Ds, sD)
 
@@ -46,8 +50,8 @@ class SecantPairs:
 
     ``committed``: the last committed increment of each point and the stress change it
     caused; ``trials``: the trials of the current step (∇Δu, σ), newest last, at most
-    ``depth`` of them. ``floor``: the softest the matrix may get along a pair, as a fraction
-    of D's own stiffness there; ``min_rel``: pairs with |s| < min_rel · max|∇Δu| are dropped.
+    ``depth`` of them. ``floor``: pairs softer than this fraction of D's own stiffness along
+    them are not used; ``min_rel``: pairs with |s| < min_rel · max|∇Δu| are dropped.
     """
 
     def __init__(self, depth: int = 2, floor: float = 0.05, min_rel: float = 1e-2):

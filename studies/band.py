@@ -1,0 +1,195 @@
+"""The measured band: how far apart runs of the reference scheme are that should not differ.
+
+``femxdem band SCENE --out DIR`` runs the scene with the reference scheme (``rve.update =
+"restore"``) two or three times, changing only settings that should not matter — the
+members below, fixed here before any candidate is judged and never widened to let one pass —
+and records, for every pair of members, the largest and the mean |Δσ_a| over the curve (as a
+fraction of the peak) and the difference of the ε_q fields at the last common output step.
+The band is the worst pair. A candidate run (a faster scheme, a warm start) is within the band
+when it is as close to every member as the members are to each other (``judge``).
+
+With ``--realizations K`` the same scene with K other packing seeds is run too: the
+realization spread, shown beside the band (physics, not numerics: it is not the band).
+"""
+from __future__ import annotations
+
+import itertools
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+# member name -> what it changes, from the scene's own values (immaterial by construction:
+# a tolerance 3 % tighter, an Anderson depth one less)
+MEMBERS = {
+    "reference": lambda sc: {},
+    "rtol_force-3%": lambda sc: {"solver.rtol_force": sc.solver.rtol_force * 29 / 30},
+    "anderson-1": lambda sc: {"solver.anderson": max(sc.solver.anderson - 1, 0)
+                              if sc.solver.anderson != 1 else 2},
+}
+WIDE_BAND = 0.03   # a band wider than this (of the peak) on the default scene is a finding
+
+
+@dataclass(frozen=True)
+class Distance:
+    """How far run b is from run a."""
+
+    max_of_peak: float     # max |Δσ_a| / peak of a, over a's strains within both curves
+    mean_of_peak: float    # mean |Δσ_a| / peak of a
+    eps_q: float | None    # max |Δε_q| / max ε_q of a, at the last common output step
+
+    def within(self, band: "Distance") -> bool:
+        ok = self.max_of_peak <= band.max_of_peak and self.mean_of_peak <= band.mean_of_peak
+        if self.eps_q is not None and band.eps_q is not None:
+            ok &= self.eps_q <= band.eps_q
+        return bool(ok)
+
+
+def curve(run) -> tuple[np.ndarray, np.ndarray]:
+    """(axial strain, nominal axial stress) of a run, compression positive."""
+    with xr.open_dataset(Path(run) / "results.nc", engine="h5netcdf") as ds:
+        return ds["axial_strain"].values.copy(), ds["axial_stress"].values.copy()
+
+
+def _eps_q_fields(run) -> dict:
+    with xr.open_dataset(Path(run) / "results.nc", engine="h5netcdf") as ds:
+        if "field_eps_q" not in ds:
+            return {}
+        steps = ds["output_step_number"].values
+        return {int(k): ds["field_eps_q"].values[i] for i, k in enumerate(steps)}
+
+
+def distance(a, b) -> Distance:
+    ea, sa = curve(a)
+    eb, sb = curve(b)
+    peak = float(np.max(np.abs(sa)))
+    lo, hi = max(ea.min(), eb.min()), min(ea.max(), eb.max())
+    inside = (ea >= lo - 1e-12) & (ea <= hi + 1e-12)
+    order = np.argsort(eb)
+    d = np.abs(np.interp(ea[inside], eb[order], sb[order]) - sa[inside]) / peak
+    fa, fb = _eps_q_fields(a), _eps_q_fields(b)
+    common = sorted(set(fa) & set(fb))
+    eq = None
+    if common:
+        k = common[-1]
+        eq = float(np.max(np.abs(fa[k] - fb[k])) / max(float(np.max(fa[k])), 1e-300))
+    return Distance(float(d.max()), float(d.mean()), eq)
+
+
+@dataclass
+class Band:
+    members: dict          # name -> run folder
+    pairs: list            # (name a, name b, Distance as dict)
+    band: Distance
+    costs: dict            # name -> {dem_steps, worker_seconds, rounds_per_step, cut_steps}
+    realizations: dict     # name -> run folder (other packing seeds)
+    spread: Distance | None
+
+    def to_json(self) -> str:
+        d = asdict(self)
+        return json.dumps(d, indent=1, default=str)
+
+    @classmethod
+    def load(cls, folder) -> "Band":
+        d = json.loads((Path(folder) / "band.json").read_text())
+        spread = Distance(**d["spread"]) if d.get("spread") else None
+        return cls(d["members"], d["pairs"], Distance(**d["band"]), d["costs"],
+                   d.get("realizations", {}), spread)
+
+
+def worst(distances: list[Distance]) -> Distance:
+    eqs = [x.eps_q for x in distances if x.eps_q is not None]
+    return Distance(max(x.max_of_peak for x in distances),
+                    max(x.mean_of_peak for x in distances), max(eqs) if eqs else None)
+
+
+def run_cost(run) -> dict:
+    """What a run cost: DEM steps, worker seconds, rounds per load step, cut steps."""
+    s = json.loads((Path(run) / "summary.json").read_text())
+    its = s["newton_iterations"]
+    steps = max(1, s["steps"] if s.get("completed") else len(its))
+    return {"dem_steps": s["dem_steps"], "dem_solves": s["dem_solves"],
+            "worker_seconds": s["time_breakdown"]["dem"], "rounds": s["trials_total"],
+            "rounds_per_step": s["trials_total"] / steps,
+            "cut_steps": s["committed_substeps"] - len(set(_steps_of(run))),
+            "completed": s["completed"]}
+
+
+def _steps_of(run):
+    with xr.open_dataset(Path(run) / "results.nc", engine="h5netcdf") as ds:
+        return [int(k) for k in ds["step"].values if int(k) > 0]
+
+
+def make_band(scene_path, out, overrides: dict | None = None, realizations: int = 0,
+              log=print, provide=None) -> Band:
+    """Run the members (and realizations) into ``out``/NAME, resuming finished ones."""
+    from coupled.run import run_scene
+    from coupled.scene import load_scene
+    from rve_sampling.packing import packing_provider
+    out = Path(out)
+    base = load_scene(scene_path, overrides or {})
+    common = {**(overrides or {}), "rve.update": "restore"}
+    provide = provide or packing_provider(log=lambda m: None)
+    runs = {}
+    todo = [(name, make(base)) for name, make in MEMBERS.items()]
+    todo += [(f"seed+{k}", {"rve.seed": base.rve.seed + k}) for k in range(1, realizations + 1)]
+    for name, change in todo:
+        folder = out / name
+        runs[name] = folder
+        if (folder / "summary.json").exists():
+            log(f"band: {name} exists, kept")
+            continue
+        log(f"band: running {name} {change or ''}")
+        run_scene(load_scene(scene_path, {**common, **change}), folder, provide, overwrite=True,
+                  log=lambda m: log("  " + m) if m.startswith("step") else None)
+    members = {n: str(runs[n]) for n in MEMBERS}
+    pairs = [(a, b, distance(runs[a], runs[b])) for a, b in itertools.combinations(MEMBERS, 2)]
+    real = {n: str(f) for n, f in runs.items() if n not in MEMBERS}
+    spread = worst([distance(runs["reference"], f) for f in real.values()]) if real else None
+    band = Band(members, [(a, b, asdict(d)) for a, b, d in pairs], worst([d for *_, d in pairs]),
+                {n: run_cost(f) for n, f in runs.items()}, real, spread)
+    (out / "band.json").write_text(band.to_json())
+    return band
+
+
+def judge(candidate, band: Band) -> tuple[bool, str, list[Distance]]:
+    """PASS when the candidate is as close to every member as the members are to each other."""
+    ds = [distance(m, candidate) for m in band.members.values()]
+    far = worst(ds)
+    ok = far.within(band.band)
+    b = band.band
+    eq = (f", ε_q {100 * far.eps_q:.2f} % (band {100 * b.eps_q:.2f} %)"
+          if far.eps_q is not None and b.eps_q is not None else "")
+    line = (f"{'PASS' if ok else 'FAIL'}: max |Δσ_a| {100 * far.max_of_peak:.2f} % of the peak "
+            f"(band {100 * b.max_of_peak:.2f} %), mean {100 * far.mean_of_peak:.2f} % "
+            f"(band {100 * b.mean_of_peak:.2f} %){eq}, against {len(ds)} reference runs")
+    return ok, line, ds
+
+
+def band_table(band: Band) -> list[str]:
+    """Markdown: the members, their pairwise distances, the band and the costs."""
+    rows = ["| pair | max |Δσ_a| / peak | mean | ε_q |", "|---|---|---|---|"]
+    for a, b, d in band.pairs:
+        eq = "" if d["eps_q"] is None else f"{100 * d['eps_q']:.2f} %"
+        rows.append(f"| {a} – {b} | {100 * d['max_of_peak']:.2f} % | "
+                    f"{100 * d['mean_of_peak']:.2f} % | {eq} |")
+    b = band.band
+    rows.append(f"| **band (worst pair)** | **{100 * b.max_of_peak:.2f} %** | "
+                f"**{100 * b.mean_of_peak:.2f} %** | "
+                f"{'' if b.eps_q is None else f'**{100 * b.eps_q:.2f} %**'} |")
+    if band.spread is not None:
+        s = band.spread
+        rows.append(f"| realization spread (other packing seeds; physics, not the band) | "
+                    f"{100 * s.max_of_peak:.2f} % | {100 * s.mean_of_peak:.2f} % | "
+                    f"{'' if s.eps_q is None else f'{100 * s.eps_q:.2f} %'} |")
+    rows += ["", "| run | folder | DEM steps | worker s | rounds / step | cut steps |",
+             "|---|---|---|---|---|---|"]
+    for n, c in band.costs.items():
+        folder = band.members.get(n) or band.realizations.get(n)
+        rows.append(f"| {n} | `{folder}` | {c['dem_steps']} | {c['worker_seconds']:.1f} | "
+                    f"{c['rounds_per_step']:.1f} | {c['cut_steps']} |")
+    if b.max_of_peak > WIDE_BAND:
+        rows += ["", f"Finding: the band is wider than {100 * WIDE_BAND:.0f} % of the peak."]
+    return rows
