@@ -128,8 +128,12 @@ def make_band(scene_path, out, overrides: dict | None = None, realizations: int 
     from coupled.run import run_scene
     from coupled.scene import load_scene
     from rve_sampling.packing import packing_provider
+    from coupled.errors import UserError
     out = Path(out)
     base = load_scene(scene_path, overrides or {})
+    if not out.parent.is_dir():
+        raise UserError(f"--out {out}: folder {out.parent} does not exist", "create it first")
+    out.mkdir(exist_ok=True)
     common = {**(overrides or {}), "rve.update": "restore"}
     provide = provide or packing_provider(log=lambda m: None)
     runs = {}

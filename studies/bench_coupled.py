@@ -27,7 +27,7 @@ import xarray as xr
 
 from coupled.run import run_scene
 from coupled.scene import load_scene
-from studies.cli import packing_provider
+from studies.cli import first_steps, packing_provider
 
 VARIANTS = [
     ("resident, restore", {"rve.update": "restore", "parallel.transport": "resident"}),
@@ -37,15 +37,6 @@ VARIANTS = [
      {"rve.update": "incremental", "parallel.transport": "resident", "rve.checkpoint_every": 1}),
     ("serialized (authors)", {"rve.update": "restore", "parallel.transport": "serialized"}),
 ]
-
-
-def first_steps(base, steps: int) -> dict:
-    """Overrides for a benchmark: the scene's first ``steps`` load steps (0: all) with the same
-    increment size, and no figures, VTK or restart checkpoints (not what is measured)."""
-    steps = steps or base.loading.steps
-    return {"loading.steps": steps,
-            "loading.axial_strain": base.loading.axial_strain * steps / base.loading.steps,
-            "outputs.figures": False, "outputs.vtk": False, "outputs.checkpoint_every": 0}
 
 
 def main(argv=None):

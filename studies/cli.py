@@ -155,10 +155,33 @@ def _cmd_dataset(args) -> int:
 
 def _cmd_compare(args) -> int:
     from .compare import compare
-    r = compare(args.pure, args.surrogate, args.out, overwrite=args.overwrite)
+    r = compare(args.pure, args.surrogate, args.out, overwrite=args.overwrite, band=args.band)
     print(r["verdict"])
     print(f"report: {Path(args.out) / 'report.html'}")
+    return 0 if r["ok"] else (1 if r["ok"] is False else 2)
+
+
+def _cmd_band(args) -> int:
+    from coupled.scene import load_scene
+    from .band import band_table, make_band
+    overrides = _parse_overrides(args.set)
+    if args.steps:
+        base = load_scene(args.scene, overrides)
+        overrides.update(first_steps(base, args.steps))
+    band = make_band(args.scene, args.out, overrides, realizations=args.realizations,
+                     log=lambda m: print(m, flush=True))
+    print("\n".join(band_table(band)))
+    print(f"band: {Path(args.out) / 'band.json'}")
     return 0
+
+
+def first_steps(base, steps: int) -> dict:
+    """Overrides for a benchmark or a band: the scene's first ``steps`` load steps (0: all)
+    with the same increment size, and no figures, VTK or restart checkpoints."""
+    steps = steps or base.loading.steps
+    return {"loading.steps": steps,
+            "loading.axial_strain": base.loading.axial_strain * steps / base.loading.steps,
+            "outputs.figures": False, "outputs.vtk": False, "outputs.checkpoint_every": 0}
 
 
 REPORT_FILES = ("report.md", "report.html", "figures", "rve_reference")
@@ -247,10 +270,23 @@ def build_parser() -> argparse.ArgumentParser:
     sub.add_parser("train", help="train the warm-start predictor on rve_solve records "
                    "(femxdem train --help)")
 
-    p = sub.add_parser("compare", help="report: a surrogate-assisted run against a pure one")
-    p.add_argument("pure")
-    p.add_argument("surrogate")
+    p = sub.add_parser("band", help="the measured band: reference runs of a scene that differ "
+                       "only in settings that should not matter")
+    p.add_argument("scene")
     p.add_argument("--out", required=True)
+    p.add_argument("--steps", type=int, default=0, help="only the first N load steps")
+    p.add_argument("--realizations", type=int, default=0,
+                   help="also run K other packing seeds (the realization spread, shown beside)")
+    p.add_argument("--set", action="append", default=[], metavar="section.key=value")
+    p.set_defaults(func=_cmd_band)
+
+    p = sub.add_parser("compare", help="report: a candidate run against a pure reference, "
+                       "judged with a band (exit 1 on FAIL)")
+    p.add_argument("pure", metavar="REFERENCE_RUN")
+    p.add_argument("surrogate", metavar="CANDIDATE_RUN")
+    p.add_argument("--out", required=True)
+    p.add_argument("--band", metavar="BAND_DIR",
+                   help="a folder made by femxdem band (without it: no verdict, exit 2)")
     _add_overwrite(p, "an existing comparison report in --out")
     p.set_defaults(func=_cmd_compare)
 

@@ -258,7 +258,8 @@ def test_warm_start_commits_only_dem_states(reference, tmp_path, predictor):
     assert s["dem_solves"] > pure["dem_solves"]
     from studies.compare import compare
     rep = compare(reference, tmp_path / "run", tmp_path / "report")
-    assert rep["verdict"].startswith("FAIL") and rep["max_diff_of_peak"] < 1e-6
+    assert rep["ok"] is None and rep["verdict"].startswith("NO VERDICT")  # no band given
+    assert rep["max_diff_of_peak"] < 1e-6
     assert rep["fewer_solves"] < 0  # slower, never wrong
     text = (tmp_path / "report" / "report.md").read_text()
     assert "DEM solves per committed (sub)step" in text and (tmp_path / "report" / "report.html").exists()

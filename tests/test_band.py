@@ -1,0 +1,64 @@
+"""The measured band (studies/band.py) and the compare verdict, on real small runs."""
+from __future__ import annotations
+
+import json
+import subprocess
+
+import pytest
+
+from test_coupled_run import EXE, scene
+
+pytestmark = pytest.mark.requires_yade
+
+
+def femx(*args, ok=True):
+    r = subprocess.run([EXE, *map(str, args)], capture_output=True, text=True, timeout=900)
+    if ok:
+        assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    return r
+
+
+@pytest.fixture(scope="module")
+def band(tmp_path_factory, packing_cache):
+    d = tmp_path_factory.mktemp("band")
+    sc = scene(d, backend="local", workers=2)
+    r = femx("band", sc, "--out", d / "band")
+    assert "band (worst pair)" in r.stdout
+    return d, sc
+
+
+def test_band_records_its_members_and_pairs(band):
+    d, _ = band
+    b = json.loads((d / "band" / "band.json").read_text())
+    assert set(b["members"]) == {"reference", "rtol_force-3%", "anderson-1"}
+    assert len(b["pairs"]) == 3
+    worst = max(p[2]["max_of_peak"] for p in b["pairs"])
+    assert b["band"]["max_of_peak"] == worst and 0 <= worst < 0.2
+    assert all(c["dem_steps"] > 0 and c["worker_seconds"] > 0 for c in b["costs"].values())
+    # the members differ only in what they say: the scene each ran
+    ref = (d / "band" / "reference" / "scene.toml").read_text()
+    tight = (d / "band" / "rtol_force-3%" / "scene.toml").read_text()
+    diff = [a for a, b_ in zip(ref.splitlines(), tight.splitlines()) if a != b_]
+    assert len(diff) == 1 and diff[0].startswith("rtol_force")
+
+
+def test_a_member_passes_and_an_outlier_fails_with_exit_1(band, tmp_path):
+    d, sc = band
+    member = d / "band" / "anderson-1"
+    r = femx("compare", d / "band" / "reference", member, "--band", d / "band",
+             "--out", tmp_path / "pass")
+    assert r.stdout.startswith("PASS"), r.stdout
+    # another confining pressure is another experiment: far outside the band
+    out = tmp_path / "outlier"
+    femx("run", sc, "--set", "loading.confining=2e5", "--out", out)
+    r = femx("compare", d / "band" / "reference", out, "--band", d / "band",
+             "--out", tmp_path / "fail", ok=False)
+    assert r.returncode == 1 and r.stdout.startswith("FAIL"), r.stdout + r.stderr
+    assert "band" in (tmp_path / "fail" / "report.md").read_text()
+
+
+def test_compare_without_a_band_gives_no_verdict(band, tmp_path):
+    d, _ = band
+    r = femx("compare", d / "band" / "reference", d / "band" / "anderson-1",
+             "--out", tmp_path / "c", ok=False)
+    assert r.returncode == 2 and r.stdout.startswith("NO VERDICT")
