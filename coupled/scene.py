@@ -158,8 +158,9 @@ SECTIONS: dict[str, list[Key]] = {
         Key("secant", "bool", False, "soften every Gauss point's Newton matrix along its last "
             "committed increment and the step's trial pairs (a positive-definite rank-one "
             "secant correction of eq. 9; the stress never sees it)"),
-        Key("secant_floor", "float", 0.05, "the softest the secant matrix may get along a "
-            "pair, as a fraction of eq. 9's own stiffness there", positive=True, hi=1.0),
+        Key("secant_floor", "float", 0.2, "trust a pair only when its secant is at least this "
+            "fraction of eq. 9's stiffness along it (softer: the peak, softening or DEM noise; "
+            "eq. 9 is kept there)", positive=True, hi=1.0),
         Key("noise_every", "int", 0, "estimate the DEM map's residual noise σ̂ every k steps "
             "(2 extra RVE rounds and a re-solve at the converged increment, restore updates "
             "only; 0: never)", lo=0, hi=100000),

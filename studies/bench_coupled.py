@@ -1,17 +1,28 @@
-"""Benchmark of coupled runs: resident RVEs against the authors' serialized transport.
+"""Benchmark of coupled runs: the reference scheme's solvers, the cheaper schemes and the
+authors' serialized transport, side by side on one scene, judged with a measured band.
 
-    .venv/bin/python studies/bench_coupled.py [--steps 10] [--scene studies/scenes/default.toml]
+    .venv/bin/python studies/bench_coupled.py [--scene studies/scenes/bench.toml] [--steps 10]
+        [--out runs/bench_coupled] [--only 1 4 6]
 
-Runs the scene's first ``--steps`` load steps (same increment size as the full scene) with
-  1. resident RVEs, update = restore (the default: every Newton trial from the checkpoint),
-  2. resident RVEs, update = incremental (corrections from the previous trial's state), with
-     an in-memory RVE checkpoint every 10 commits (a restore replays the steps since),
-  2b. the same with a checkpoint at every commit,
-  3. the reference transport: whole serialized scenes shipped to the workers on every call,
-     as the authors' FEMxDEM code does (update = restore by construction),
-one after the other in this process, and prints wall seconds per load step, the ratio to the
-serialized baseline, the share of the loop's wall time spent outside DEM stepping, and the
-nominal stress difference of each variant to the restore run.
+First the band of the scene's first ``--steps`` load steps (studies/band.py: three runs of
+today's restore solver that differ only in settings that should not matter; its "reference"
+member is variant 1 below, not run twice). Then each variant, one after the other in this
+process, with every setting it depends on given explicitly (independent of the scene's
+defaults):
+
+  1. restore, today's solver: eq. 9 tangent, Anderson 4, extrapolated first iterate;
+  2. + the secant Newton matrix alone;
+  3. + the noise-aware convergence alone (σ̂ every 10 steps, stagnation exit, noise-
+     regularized Anderson);
+  4. the new solver: 2 and 3 together;
+  5. incremental updates (today's solver; RVE checkpoint every 10 commits);
+  6. the serialized transport of the authors (restore, today's solver).
+
+Printed per variant: Newton rounds per load step (every RVE round: failed attempts and noise
+probes included), cut steps, DEM steps, wall per load step, the ratio to serialized, the share
+outside DEM stepping, rounds and DEM steps as a ratio of variant 1, and max / mean |Δσ_a| /
+peak against the band with its verdict. Runs that exist (summary.json) are kept: the study
+resumes.
 """
 from __future__ import annotations
 
@@ -19,77 +30,97 @@ import argparse
 import json
 import re
 import sys
-import time
 from pathlib import Path
-
-import numpy as np
-import xarray as xr
 
 from coupled.run import run_scene
 from coupled.scene import load_scene
+from studies.band import Band, judge, make_band, run_cost
 from studies.cli import first_steps, packing_provider
 
+TODAY = {"rve.update": "restore", "parallel.transport": "resident", "solver.secant": False,
+         "solver.noise_every": 0, "solver.anderson": 4, "solver.predictor": "extrapolate"}
 VARIANTS = [
-    ("resident, restore", {"rve.update": "restore", "parallel.transport": "resident"}),
-    ("resident, incremental", {"rve.update": "incremental", "parallel.transport": "resident",
-                               "rve.checkpoint_every": 10}),
-    ("resident, incremental, checkpoint every commit",
-     {"rve.update": "incremental", "parallel.transport": "resident", "rve.checkpoint_every": 1}),
-    ("serialized (authors)", {"rve.update": "restore", "parallel.transport": "serialized"}),
+    ("restore, today's solver", {}),
+    ("restore + secant matrix", {"solver.secant": True}),
+    ("restore + noise-aware convergence", {"solver.noise_every": 10}),
+    ("restore, new solver (secant + noise-aware)", {"solver.secant": True,
+                                                    "solver.noise_every": 10}),
+    ("incremental, today's solver", {"rve.update": "incremental", "rve.checkpoint_every": 10}),
+    ("serialized (authors), today's solver", {"parallel.transport": "serialized"}),
 ]
 
 
+def slug(name: str) -> str:
+    return re.sub(r"[^a-z0-9]+", "-", name.lower()).strip("-")
+
+
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--scene", default=str(Path(__file__).parent / "scenes" / "default.toml"))
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--scene", default=str(Path(__file__).parent / "scenes" / "bench.toml"))
     ap.add_argument("--steps", type=int, default=10, help="load steps to run (0: all)")
     ap.add_argument("--out", default="runs/bench_coupled")
     ap.add_argument("--json", help="write the table as JSON here too")
     ap.add_argument("--only", type=int, nargs="+", metavar="K",
-                    help="run only these variants (1-based, in the order above; the first one "
-                         "run is the reference of the last column, the last the ratio's base)")
+                    help="run only these variants (1-based; 1 and the band always run)")
     a = ap.parse_args(argv)
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
     base = load_scene(a.scene)
-    common = first_steps(base, a.steps)
-    steps, strain = common["loading.steps"], common["loading.axial_strain"]
-    rows, curves = [], {}
+    common = {**first_steps(base, a.steps), **TODAY}
+    print(f"== band: {a.scene}, first {common['loading.steps']} steps", flush=True)
+    band = make_band(a.scene, out / "band", common, log=lambda m: print("  " + m, flush=True))
     provide = packing_provider(log=lambda m: None)
-    variants = [VARIANTS[k - 1] for k in a.only] if a.only else VARIANTS
-    for name, over in variants:
-        sc = load_scene(a.scene, {**common, **over})
-        out = Path(a.out) / re.sub(r"[^a-z0-9]+", "-", name.lower()).strip("-")
-        print(f"== {name}: {steps} steps to eps_a = {100 * strain:.2f} %", flush=True)
-        t0 = time.perf_counter()
-        s = run_scene(sc, out, provide, overwrite=True, log=lambda m: print("  " + m, flush=True)
-                      if m.startswith("step") and m.split()[1].split("/")[0].isdigit()
-                      and int(m.split()[1].split("/")[0]) % 5 == 0 else None)
-        with xr.open_dataset(out / "results.nc", engine="h5netcdf") as ds:
-            curves[name] = (ds.axial_strain.values.copy(), ds.axial_stress.values.copy())
-        tb = s["time_breakdown"]
-        rows.append(dict(variant=name, seconds_per_step=s["seconds_per_step"],
-                         outside_share=s["outside_dem_stepping_share"], solves=s["dem_solves"],
-                         dem_steps=s["dem_steps"], restores=s["restores"],
-                         newton=float(np.mean(s["newton_iterations"])), transport=tb["transport"],
-                         worker=tb["dem"], stepping=tb["dem_stepping"], completed=s["completed"],
-                         wall=time.perf_counter() - t0))
-    ref_e, ref_s = curves[variants[0][0]]
-    peak = np.max(ref_s)
-    for r in rows:
-        e, sa = curves[r["variant"]]
-        r["max_diff_of_peak"] = float(np.max(np.abs(np.interp(ref_e, e, sa) - ref_s)) / peak)
-    base_t = rows[-1]["seconds_per_step"]
-    print("\n| variant | s / load step | vs serialized | outside DEM stepping | DEM solves | "
-          "DEM steps | restores | Newton its/step | transport s | max |Δσ_a| / peak |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
-    for r in rows:
-        print(f"| {r['variant']} | {r['seconds_per_step']:.2f} | {r['seconds_per_step'] / base_t:.2f} | "
-              f"{100 * r['outside_share']:.1f} % | {r['solves']} | {r['dem_steps']} | {r['restores']} | "
-              f"{r['newton']:.1f} | {r['transport']:.1f} | {100 * r['max_diff_of_peak']:.1f} % |")
-    print(f"\nscene {a.scene}, first {steps} load steps, {base.specimen.elements} elements, "
-          f"{base.rve.particles}-particle RVEs, backend {base.parallel.backend}")
+    chosen = sorted(set(a.only or range(1, len(VARIANTS) + 1)) | {1})
+    rows = []
+    for k in chosen:
+        name, over = VARIANTS[k - 1]
+        folder = Path(band.members["reference"]) if k == 1 else out / slug(name)
+        if not (folder / "summary.json").exists():
+            print(f"== {k}. {name}", flush=True)
+            run_scene(load_scene(a.scene, {**common, **over}), folder, provide, overwrite=True,
+                      log=lambda m: print("  " + m, flush=True) if m.startswith("step") else None)
+        rows.append(_row(k, name, folder, band))
+    _print(rows, band, a, base)
     if a.json:
         Path(a.json).write_text(json.dumps(rows, indent=1))
     return 0
+
+
+def _row(k, name, folder, band: Band) -> dict:
+    s = json.loads((folder / "summary.json").read_text())
+    c = run_cost(folder)
+    ok, line, dist = judge(folder, band)
+    return dict(k=k, variant=name, folder=str(folder), rounds_per_step=c["rounds_per_step"],
+                rounds=c["rounds"], cut_steps=c["cut_steps"], dem_steps=c["dem_steps"],
+                solves=c["dem_solves"], seconds_per_step=s["seconds_per_step"],
+                outside_share=s["outside_dem_stepping_share"], completed=s["completed"],
+                max_of_peak=max(d.max_of_peak for d in dist),
+                mean_of_peak=max(d.mean_of_peak for d in dist), within_band=ok, verdict=line,
+                noise=s.get("noise"))
+
+
+def _print(rows, band: Band, a, base) -> None:
+    ref = next(r for r in rows if r["k"] == 1)
+    ser = next((r for r in rows if r["k"] == 6), None)
+    print("\n| variant | rounds / step | cut steps | DEM steps | rounds vs 1 | DEM steps vs 1 | "
+          "s / load step | vs serialized | outside DEM stepping | max / mean |Δσ_a| / peak | band |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        vs_ser = f"{r['seconds_per_step'] / ser['seconds_per_step']:.2f}" if ser else "–"
+        print(f"| {r['k']}. {r['variant']} | {r['rounds_per_step']:.1f} | {r['cut_steps']} | "
+              f"{r['dem_steps']} | {r['rounds'] / ref['rounds']:.2f} | "
+              f"{r['dem_steps'] / ref['dem_steps']:.2f} | {r['seconds_per_step']:.1f} | "
+              f"{vs_ser} | {100 * r['outside_share']:.1f} % | {100 * r['max_of_peak']:.2f} / "
+              f"{100 * r['mean_of_peak']:.2f} % | {'PASS' if r['within_band'] else 'FAIL'} |")
+    b = band.band
+    print(f"\nband (worst of {len(band.pairs)} pairs of reference runs: "
+          f"{', '.join(band.members)}): max {100 * b.max_of_peak:.2f} %, mean "
+          f"{100 * b.mean_of_peak:.2f} % of the peak"
+          + ("" if b.eps_q is None else f", ε_q {100 * b.eps_q:.2f} %"))
+    print(f"scene {a.scene}, first {a.steps} load steps, {base.specimen.elements} elements, "
+          f"{base.rve.particles}-particle RVEs, {base.rve.steps_per_strain:g} DEM steps per "
+          f"unit strain, backend {base.parallel.backend}")
 
 
 if __name__ == "__main__":

@@ -102,7 +102,7 @@ def test_secant_softening_is_positive_definite_and_meets_the_secant():
     sDs = np.einsum("nij,nijkl,nkl->n", s, D, s)
     y = 0.3 * np.einsum("nijkl,nkl->nij", D, s)                   # 30 % of the tangent's stiffness
     y[0] *= -1.0                                                  # softening after a peak
-    Dn = soften_along(D, s, y, floor=0.05)
+    Dn = soften_along(D, s, y, floor=0.2)
     got = np.einsum("nij,nijkl,nkl->n", s, Dn, s) / sDs
     np.testing.assert_allclose(got[1:], 0.3, rtol=1e-10)
     assert got[0] == pytest.approx(1.0)                           # softening: D untouched

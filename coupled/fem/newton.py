@@ -142,7 +142,7 @@ class SolverOptions:
     # secant Newton matrix (coupled.fem.secant): soften every point's tangent along its last
     # committed increment and the step's trial pairs, never below secant_floor of eq. 9
     secant: bool = False
-    secant_floor: float = 0.05
+    secant_floor: float = 0.2
     secant_min_rel: float = 1e-2   # pairs with |s| below this of max|∇Δu| are noise
     # trial pairs of the current step also soften the matrix (0: only the committed pair;
     # measured on 300-particle RVEs: trial pairs, whose Δσ is mostly DEM noise, cost rounds)

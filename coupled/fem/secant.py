@@ -25,7 +25,7 @@ import numpy as np
 from data_schema.invariants import symmetric
 
 
-def soften_along(D: np.ndarray, s: np.ndarray, y: np.ndarray, floor: float = 0.05,
+def soften_along(D: np.ndarray, s: np.ndarray, y: np.ndarray, floor: float = 0.2,
                  valid: np.ndarray | None = None) -> np.ndarray:
     """One rank-one secant correction per point (see the module docstring).
 
@@ -54,7 +54,7 @@ class SecantPairs:
     them are not used; ``min_rel``: pairs with |s| < min_rel · max|∇Δu| are dropped.
     """
 
-    def __init__(self, depth: int = 2, floor: float = 0.05, min_rel: float = 1e-2):
+    def __init__(self, depth: int = 0, floor: float = 0.2, min_rel: float = 1e-2):
         self.depth, self.floor, self.min_rel = int(depth), float(floor), float(min_rel)
         self.committed = None          # (s (n,3,3), y (n,3,3))
         self.trials = []               # [(H (n,3,3), stress (n,3,3))]
