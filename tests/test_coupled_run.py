@@ -57,8 +57,9 @@ def femxdem(*args, mpi_ranks=0, timeout=900):
     return r.stdout
 
 
-# provenance that differs between two runs of the same numbers
-VOLATILE_ATTRS = ("created", "host", "wall_seconds", "femxdem_version")
+# provenance that differs between two runs of the same numbers (the scene text differs in
+# its [parallel] section between backends: compared on its own below)
+VOLATILE_ATTRS = ("created", "host", "wall_seconds", "femxdem_version", "scene")
 
 
 def results(run_dir) -> xr.Dataset:
@@ -89,12 +90,16 @@ def test_results_and_outputs_of_a_run(reference):
     assert r["axial_strain"][-1] == pytest.approx(0.006)
     assert np.all(r["axial_stress"][1:] > 1.2e5)      # CTC loads the top beyond p0
     assert r["field_stress"].shape[1:] == (16, 3, 3)  # 2 elements x 8 Gauss points
-    # the VTK of the last step holds the mesh (20-node hexahedra) and that step's fields
+    # the VTK of the last step holds the mesh (27-node hexahedra, filled from the 20-node
+    # solution) and that step's displacement
     import meshio
+    from coupled.run import build_specimen
+    from coupled.scene import load_scene
+    spec = build_specimen(load_scene(reference / "scene.toml"))
     m = meshio.read(reference / "vtk" / "step_00003.vtu")
-    assert m.points.shape == (r["node_displacement"].shape[1], 3)
-    assert sum(len(c.data) for c in m.cells) == 2
-    np.testing.assert_allclose(m.point_data["displacement"], r["node_displacement"][-1])
+    assert sum(len(c.data) for c in m.cells) == spec.n_elements == 2
+    np.testing.assert_allclose(m.point_data["displacement"],
+                               spec.fill_quadratic(r["node_displacement"][-1]))
     # the run folder keeps the scene it ran, as the scene parser reads it back
     from coupled.scene import load_scene
     assert load_scene(reference / "scene.toml").to_toml() == (reference / "scene.toml").read_text()
@@ -114,6 +119,10 @@ def test_same_numbers_for_any_backend_and_worker_count(reference, tmp_path, back
     femxdem("run", scene(tmp_path, backend=backend, workers=workers), "--out", out,
             mpi_ranks=ranks)
     assert_same_numbers(results(out), results(reference))
+    from coupled.scene import load_scene
+    a, b = (load_scene(d / "scene.toml").data for d in (out, reference))
+    assert {k: v for k, v in a.items() if k != "parallel"} == \
+        {k: v for k, v in b.items() if k != "parallel"}
 
 
 def test_log_holds_every_solve_and_validates(reference):
@@ -303,7 +312,7 @@ def test_sparse_rve_checkpoints_replay_to_the_same_state(dense300):
             h.cmd_commit(set())
         h.cmd_trial(({0: g}, 0.002))
         cut = h.cmd_trial(({0: 0.5 * g}, 0.001))[0]   # shrunk: back to the start of the step
-        out[k] = (cut[0], cut[2], h.restores)
+        out[k] = (cut.stress, cut.dem_steps, h.restores)
         h.cmd_close(None)
     assert out[1][2] == out[10][2] == 1
     np.testing.assert_allclose(out[10][0], out[1][0], rtol=0, atol=1e-9 * np.abs(out[1][0]).max())
