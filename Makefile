@@ -16,9 +16,9 @@ run: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest -q $(PYTEST_ARGS)
 
-# what needs no DEM, no MPI and no long run: the FEM, scenes, schema, layering (< 1 min)
+# what needs no DEM, no MPI, no torch and no long run: the FEM, scenes, schema, layering (< 1 min)
 test-fast: $(STAMP)
-	$(PY) -m pytest -q -m "not requires_yade and not requires_mpi and not slow" $(PYTEST_ARGS)
+	$(PY) -m pytest -q -m "not requires_yade and not requires_mpi and not requires_torch and not slow" $(PYTEST_ARGS)
 
 install: $(STAMP)
 

@@ -218,7 +218,7 @@ def measure_rve_bytes(particles: int, k: int) -> tuple[float, float]:
 
     from rve_sampling.packing import PackingSpec, prepare_packing
 
-    from .dem.engine import RVE
+    from .dem.rve import RVE
 
     packing = prepare_packing(PackingSpec(n_particles=particles, void_ratio=0.528, seed=1))
 

@@ -28,7 +28,7 @@ def _cmd_validate(args) -> int:
 
 
 def _packing_spec(args):
-    from coupled.dem.engine import ContactModel
+    from coupled.dem.contact_model import ContactModel
     from rve_sampling.packing import PackingSpec
     return PackingSpec(n_particles=args.particles, void_ratio=args.void_ratio,
                        pressure=args.pressure, seed=args.seed,
@@ -43,7 +43,7 @@ def _cmd_rve_test(args) -> int:
     test = ElementTest(path=args.path, axial_strain=args.strain, confining=args.confining,
                        steps_per_strain=args.steps_per_strain)
     diags = tuple(d for d in args.diagnostics.split(",") if d)
-    from coupled.dem.engine import check_diagnostics
+    from coupled.dem.rve import check_diagnostics
     check_diagnostics(diags)
     s = run_rve_test(spec, test, Path(args.out), diagnostics=diags)
     print(f"peak q = {s['peak_q'] / 1e3:.1f} kPa, final eps_v = {100 * s['final_volumetric_strain']:.2f} %, "

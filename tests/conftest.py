@@ -1,6 +1,6 @@
 """Shared fixtures: real YADE packings (small), prepared once per test session.
 
-Markers (``make test-fast`` runs ``-m "not requires_yade and not requires_mpi and not slow"``):
+Markers (``make test-fast`` runs ``-m "not requires_yade and not requires_mpi and not requires_torch and not slow"``):
 ``requires_yade`` (the DEM: set on every test that uses a packing fixture or a module that
 declares it), ``requires_mpi`` (mpirun), ``requires_torch``, ``slow`` (over ~30 s).
 """
