@@ -99,6 +99,7 @@ class Run:
         self.scene, self.out, self.log = scene, Path(out), log
         self.resume = resume
         self.t_start = time.perf_counter()
+        self._warned_noise = False
         if predictor is not None and (scene.material.kind != "dem"
                                       or scene.parallel.transport != "resident"):
             raise ValueError("a surrogate warm start needs material.kind = 'dem' and "
@@ -199,6 +200,7 @@ class Run:
                 break
             t1 = time.perf_counter()
             self._progress(rec, ld.steps, t_loop)
+            self._warn_noise_floor()
             self.outputs.step(rec, self.solver, self.model,
                               final=rec.step == ld.steps and rec.completes_step)
             k = sc.outputs.checkpoint_every
@@ -225,6 +227,15 @@ class Run:
             self.solve_log.close()
         self.model.close()
         return summary
+
+    def _warn_noise_floor(self):
+        """Once: a force tolerance below the DEM's measured residual noise cannot be met."""
+        sigma, rtol = self.solver.noise, self.scene.solver.rtol_force
+        if np.isfinite(sigma) and sigma >= rtol and not self._warned_noise:
+            self._warned_noise = True
+            self.log(f"warning: solver.rtol_force = {rtol:g} is below the measured residual "
+                     f"noise of the DEM map, sigma = {sigma:.3g}: Newton tails stall there; "
+                     f"steps are accepted within rtol + {self.scene.solver.noise_k:g} sigma")
 
     def _plan_step(self):
         """Diagnostics everywhere only where fields are written; the tracked points always."""

@@ -170,3 +170,16 @@ def test_invariants_have_one_home():
                  for path in [*project_files(), *sorted((ROOT / "tests").glob("*.py"))]
                  for line, base, _ in imports(path) if base == "coupled.invariants"]
     assert not importers, f"coupled.invariants is gone; import data_schema.invariants: {importers}"
+
+
+def test_the_run_loop_never_probes_its_collaborators():
+    """Run talks to its material, solver and log through their interfaces only (issue 11):
+    no hasattr/getattr on them, no writes into their private state."""
+    import ast
+    tree = ast.parse((ROOT / "coupled" / "run.py").read_text())
+    probes = [n.lineno for n in ast.walk(tree) if isinstance(n, ast.Call)
+              and isinstance(n.func, ast.Name) and n.func.id in ("hasattr", "getattr")]
+    private = [n.lineno for n in ast.walk(tree) if isinstance(n, ast.Attribute)
+               and n.attr.startswith("_") and not n.attr.startswith("__")
+               and not (isinstance(n.value, ast.Name) and n.value.id == "self")]
+    assert probes == [] and private == [], (probes, private)
