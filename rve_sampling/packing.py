@@ -4,7 +4,9 @@ A packing is defined by a :class:`PackingSpec` (particles, size distribution, co
 targets, seed). :func:`prepare_packing` returns a cached :class:`Packing` when one exists for
 the same spec, otherwise it consolidates (``coupled.dem.consolidation.consolidate``), searching the
 consolidation friction that gives e₀ (frictionless → densest; frictional → looser), checks the
-acceptance criteria and stores the result atomically.
+acceptance criteria and stores the result atomically. When even the frictionless packing is
+looser than e₀ + tol, it is densified by strain cycling (``coupled.dem.consolidation.densify``)
+and stored under its own key (:func:`densified_key`).
 """
 from __future__ import annotations
 
@@ -19,11 +21,12 @@ from pathlib import Path
 
 import numpy as np
 
-from coupled.dem.consolidation import consolidate
+from coupled.dem.consolidation import consolidate, densify
 from coupled.dem.contact_model import ContactModel
 from coupled.scene import SceneError, check_value, psd_problem, radius_order_problem
 
 PACKING_FORMAT = 1  # bump when the consolidation procedure changes what a spec produces
+DENSIFY_FORMAT = 1  # bump when the densification changes what a densified spec produces
 
 
 @dataclass(frozen=True)
@@ -107,10 +110,38 @@ class Packing:
     dem_steps: int
     seconds: float
     from_cache: bool
+    method: str = "friction"  # "friction": friction control alone; "densified": then strain cycles
+    key: str = ""             # its cache key: spec.key(), or densified_key(spec)
 
     @property
     def id(self) -> str:
-        return self.spec.key()
+        return self.key or self.spec.key()
+
+    def metadata(self) -> dict:
+        """Its cache metadata (JSON next to the packing file): what the preparation reached
+        and cost; for a densified packing also what friction control alone reached."""
+        return json.loads(self.path.with_name(f"{self.id}.json").read_text())
+
+
+def densified_key(spec: PackingSpec) -> str:
+    """The cache key of a densified packing of ``spec``: not spec.key(), which names what friction
+    control alone produces (for such a spec it produced nothing: a failed preparation caches
+    nothing), so that the two procedures never share a key, and DENSIFY_FORMAT can change
+    densified packings without touching the others."""
+    return hashlib.sha256(f"{spec.key()}/densified/{DENSIFY_FORMAT}".encode()).hexdigest()[:20]
+
+
+def cached_packing(spec: PackingSpec, cache_dir: str | os.PathLike | None = None) -> Packing | None:
+    """The cached packing of ``spec`` (friction control or densified), or None: no DEM."""
+    cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
+    for key, method in ((spec.key(), "friction"), (densified_key(spec), "densified")):
+        target, meta = cache / f"{key}.yade.gz", cache / f"{key}.json"
+        if target.exists() and meta.exists():
+            m = json.loads(meta.read_text())
+            return Packing(target, spec, m["void_ratio"], m["pressure"], m["unbalanced_force"],
+                           m["consolidation_friction"], m["dem_steps"], m["seconds"], True,
+                           m.get("method", method), key)
+    return None
 
 
 class UnreachableTarget(ValueError):
@@ -127,27 +158,34 @@ def prepare_packing(spec: PackingSpec, cache_dir: str | os.PathLike | None = Non
                     log=None, max_trials: int = 8) -> Packing:
     """The consolidated packing of ``spec``: from the cache, or made now and cached.
 
-    The friction used during consolidation is searched by bisection on √f over
-    [0, f_max] (e(f) rises steeply at small f); each trial starts from the same seeded
-    cloud, so the result depends only on the spec.
+    First try (friction control): the friction used during consolidation is searched by
+    bisection on √f over [0, f_max] (e(f) rises steeply at small f); each trial starts from the
+    same seeded cloud, so the result depends only on the spec. When every trial is looser than
+    e₀ + tol (e₀ below what frictionless compression reaches), the frictionless trial is
+    densified by strain cycling (``densify``) and, if that reaches e₀, stored under
+    :func:`densified_key`. A packing that friction control reaches is made exactly as before.
     """
     cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     cache.mkdir(parents=True, exist_ok=True)
     key = spec.key()
-    target, meta = cache / f"{key}.yade.gz", cache / f"{key}.json"
     with open(cache / f"{key}.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)  # two workers asking for one packing make it once
-        if target.exists() and meta.exists():
-            m = json.loads(meta.read_text())
-            return Packing(target, spec, m["void_ratio"], m["pressure"], m["unbalanced_force"],
-                           m["consolidation_friction"], m["dem_steps"], m["seconds"], True)
+        hit = cached_packing(spec, cache)
+        if hit is not None:
+            return hit
         radii = spec.radii()
         f_max = 0.6
         trials: list[tuple[float, object, Path]] = []
+        scratch: list[Path] = []
 
-        def trial(f: float):
+        def tmp_file() -> Path:
             fd, tmp = tempfile.mkstemp(suffix=".yade.gz", dir=cache)
             os.close(fd)
+            scratch.append(Path(tmp))
+            return Path(tmp)
+
+        def trial(f: float):
+            tmp = tmp_file()
             r = consolidate(tmp, radii=radii, seed=spec.seed,
                             pressure=spec.pressure, consolidation_friction=f, model=spec.contact,
                             strain_rate=spec.strain_rate, unbalanced_tol=spec.unbalanced_tol * 0.5,
@@ -155,7 +193,7 @@ def prepare_packing(spec: PackingSpec, cache_dir: str | os.PathLike | None = Non
             if log:
                 log(f"packing {key}: consolidation friction {f:.4f} -> e={r.void_ratio:.4f}, "
                     f"p={r.pressure:.0f} Pa, {r.dem_steps} DEM steps, {r.seconds:.1f} s")
-            trials.append((f, r, Path(tmp)))
+            trials.append((f, r, tmp))
             return r.void_ratio - spec.void_ratio
 
         def accepted(r) -> bool:
@@ -176,30 +214,66 @@ def prepare_packing(spec: PackingSpec, cache_dir: str | os.PathLike | None = Non
                 d[mid] = trial(mid ** 2)
                 lo, hi = (mid, hi) if d[mid] < 0 else (lo, mid)
             best = min(trials, key=lambda t: abs(t[1].void_ratio - spec.void_ratio))
-            if not accepted(best[1]):
-                es = [t[1].void_ratio for t in trials]
-                raise UnreachableTarget(
-                    f"rve.void_ratio={spec.void_ratio} is not reachable for this packing "
-                    f"(n_particles={spec.n_particles}, seed={spec.seed}): consolidation reached "
-                    f"e in [{min(es):.4f}, {max(es):.4f}] (friction {[round(t[0], 4) for t in trials]}); "
-                    f"tolerance ±{spec.void_ratio_tol}")
-            f, r, tmp = best
-            os.replace(tmp, target)
-            m = dict(void_ratio=r.void_ratio, pressure=r.pressure,
-                     unbalanced_force=r.unbalanced_force, consolidation_friction=f,
-                     dem_steps=sum(t[1].dem_steps for t in trials),
-                     seconds=sum(t[1].seconds for t in trials),
-                     shear_stress_ratio=r.shear_stress_ratio, spec=asdict(spec),
-                     format=PACKING_FORMAT)
-            tmp_meta = meta.with_suffix(".json.tmp")
-            tmp_meta.write_text(json.dumps(m, indent=1, default=list))
-            os.replace(tmp_meta, meta)
-            return Packing(target, spec, r.void_ratio, r.pressure, r.unbalanced_force, f,
-                           m["dem_steps"], m["seconds"], False)
+            first = dict(void_ratios=[t[1].void_ratio for t in trials],
+                         frictions=[t[0] for t in trials],
+                         dem_steps=sum(t[1].dem_steps for t in trials),
+                         seconds=sum(t[1].seconds for t in trials))
+            if accepted(best[1]):
+                f, r, tmp = best
+                return _store(cache, key, tmp, spec, r, f, first["dem_steps"], first["seconds"])
+            es = list(first["void_ratios"])
+            frictionless = [t for t in trials if t[0] == 0.0]
+            dense_txt = ""
+            if frictionless and min(es) > spec.void_ratio + spec.void_ratio_tol:
+                # too loose even without friction: densify the frictionless packing
+                if log:
+                    log(f"packing {key}: friction control reached e >= {min(es):.4f} > e0 + tol; "
+                        f"densifying the frictionless packing by strain cycles")
+                tmp = tmp_file()
+                r = densify(tmp, start_file=frictionless[0][2], radii=radii,
+                            pressure=spec.pressure, void_ratio_target=spec.void_ratio,
+                            model=spec.contact, strain_rate=spec.strain_rate,
+                            unbalanced_tol=spec.unbalanced_tol * 0.5, log=log)
+                if log:
+                    log(f"packing {key}: densified by {r.cycles} strain cycles -> "
+                        f"e={r.void_ratio:.4f}, p={r.pressure:.0f} Pa, {r.dem_steps} DEM steps, "
+                        f"{r.seconds:.1f} s")
+                if accepted(r):
+                    dkey = densified_key(spec)
+                    return _store(cache, dkey, tmp, spec, r, 0.0,
+                                  first["dem_steps"] + r.dem_steps, first["seconds"] + r.seconds,
+                                  method="densified", first_try=first,
+                                  densification=dict(cycles=r.cycles, dem_steps=r.dem_steps,
+                                                     seconds=r.seconds, format=DENSIFY_FORMAT))
+                es.append(r.void_ratio)
+                dense_txt = f"; then {r.cycles} frictionless strain cycles: e={r.void_ratio:.4f}"
+            raise UnreachableTarget(
+                f"rve.void_ratio={spec.void_ratio} is not reachable for this packing "
+                f"(n_particles={spec.n_particles}, seed={spec.seed}): consolidation reached "
+                f"e in [{min(es):.4f}, {max(es):.4f}] (friction {[round(t[0], 4) for t in trials]}"
+                f"{dense_txt}); tolerance ±{spec.void_ratio_tol}")
         finally:
-            for _, _, tmp in trials:
+            for tmp in scratch:
                 if tmp.exists():
                     tmp.unlink()
+
+
+def _store(cache: Path, key: str, tmp: Path, spec: PackingSpec, r, friction: float,
+           dem_steps: int, seconds: float, method: str = "friction", **extra) -> Packing:
+    """Move the packing file ``tmp`` into the cache under ``key`` and write its metadata
+    (atomically: a reader sees the packing and its metadata, or neither)."""
+    target, meta = cache / f"{key}.yade.gz", cache / f"{key}.json"
+    os.replace(tmp, target)
+    m = dict(void_ratio=r.void_ratio, pressure=r.pressure,
+             unbalanced_force=r.unbalanced_force, consolidation_friction=friction,
+             dem_steps=dem_steps, seconds=seconds,
+             shear_stress_ratio=r.shear_stress_ratio, spec=asdict(spec),
+             format=PACKING_FORMAT, method=method, key=key, **extra)
+    tmp_meta = meta.with_suffix(".json.tmp")
+    tmp_meta.write_text(json.dumps(m, indent=1, default=list))
+    os.replace(tmp_meta, meta)
+    return Packing(target, spec, r.void_ratio, r.pressure, r.unbalanced_force, friction,
+                   dem_steps, seconds, False, method, key)
 
 
 def spec_from_section(rve, void_ratio: float, seed: int, effects=None) -> PackingSpec:
@@ -220,7 +294,7 @@ def packing_provider(log=print):
     def provide(scene, request):
         p = prepare_packing(spec_from_section(scene.rve, request.void_ratio, request.seed,
                                               scene.effects), log=log)
-        log(f"packing {p.id}: e0={p.void_ratio:.4f} p0={p.pressure:.0f} Pa "
+        log(f"packing {p.id}: e0={p.void_ratio:.4f} p0={p.pressure:.0f} Pa, {p.method} "
             f"({'cache' if p.from_cache else f'prepared in {p.seconds:.0f} s'})")
         return str(p.path), p.id
     return provide

@@ -1,17 +1,21 @@
 """RVE engine on real YADE packings: homogenization against YADE, symmetries, objectivity,
-checkpoints, several scenes in one process, consolidation targets, input checks."""
+checkpoints, several scenes in one process, consolidation targets (friction control as before,
+densification where it misses), input checks."""
 from __future__ import annotations
+
+import hashlib
 
 import numpy as np
 import pytest
 from dem_probe import love_stress_yade, yade_stress_and_tangent_raw
 
 from coupled.dem import homogenization as H
+from coupled.dem.consolidation import consolidate, densify
 from coupled.dem.increment import steps_for_increment
 from coupled.dem.rve import RVE
 from data_schema.invariants import deviatoric_stress, mean_stress
 from rve_sampling import packing as packing_module
-from rve_sampling.packing import PackingSpec, UnreachableTarget, prepare_packing
+from rve_sampling.packing import PackingSpec, UnreachableTarget, densified_key, prepare_packing
 
 SHEAR = np.array([[0.0, 4e-4, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, -6e-4]])
 PAIRS = [(0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1)]  # YADE's Voigt order
@@ -184,8 +188,94 @@ def _no_dem(*args, **kwargs):
 
 
 def test_unreachable_void_ratio_names_the_range(packing_cache):
-    with pytest.raises(UnreachableTarget, match=r"reached e in \[0\.\d+, 0\.\d+\]"):
+    with pytest.raises(UnreachableTarget, match=r"reached e in \[0\.\d+, 0\.\d+\]") as err:
         prepare_packing(PackingSpec(n_particles=60, void_ratio=0.40, seed=5), packing_cache)
+    assert "strain cycles" in str(err.value)  # densification was tried too
+
+
+def state_digest(path) -> str:
+    """The packing's state as numbers (radii, positions, cell, contacts and their forces,
+    rotations, dt, iteration): equal digests, the same packing bit for bit (the file's bytes
+    differ from run to run: YADE writes a time stamp into it)."""
+    rve = RVE(path)
+    try:
+        c = rve.contacts()
+        h = hashlib.sha256()
+        for a in (rve.radii, rve.positions(), rve.cell, c.ids, c.normal_force, c.shear_force,
+                  rve.particle_rotations(), np.array([rve.dt, rve.iteration], float)):
+            h.update(np.ascontiguousarray(a).tobytes())
+        return h.hexdigest()
+    finally:
+        rve.close()
+
+
+# Made by the procedure before densification existed (commit ba13591, Debian's YADE 2023.02a,
+# the packings of every scene so far): reached by friction control at f = 0 in one trial, and
+# by bisection at f = 0.0375 (6 trials). (spec, state digest, friction, DEM steps)
+FRICTION_CONTROL_BEFORE = [
+    (dict(n_particles=150, void_ratio=0.528, seed=11), "972570bae2345e73af5f5291", 0.0, 76000),
+    (dict(n_particles=100, void_ratio=0.55, seed=3), "e657eb0472238d8c11e9f744", 0.0375, 240000),
+]
+
+
+@pytest.mark.requires_yade
+@pytest.mark.parametrize("kwargs, digest, friction, steps", FRICTION_CONTROL_BEFORE)
+def test_packing_that_friction_control_reaches_is_made_as_before(tmp_path, kwargs, digest,
+                                                                 friction, steps):
+    spec = PackingSpec(**kwargs)
+    p = prepare_packing(spec, tmp_path)  # an empty cache: made now, by this code
+    assert not p.from_cache and p.method == "friction" and p.id == spec.key()
+    assert p.consolidation_friction == pytest.approx(friction, abs=1e-12)
+    assert p.dem_steps == steps
+    assert state_digest(p.path)[:24] == digest
+
+
+@pytest.mark.requires_yade
+def test_densification_reaches_e0_where_friction_control_misses(tmp_path, monkeypatch):
+    """100 particles, seed 1: frictionless consolidation stops at e = 0.5525 > 0.528 + 0.01;
+    strain cycles bring it to e0 ± tol; the packing is cached under its own key."""
+    spec = PackingSpec(n_particles=100, void_ratio=0.528, seed=1)
+    lines = []
+    p = prepare_packing(spec, tmp_path, log=lines.append)
+    first = p.metadata()["first_try"]
+    assert min(first["void_ratios"]) > spec.void_ratio + spec.void_ratio_tol  # it misses
+    assert 0.0 in first["frictions"]
+    assert p.method == "densified" and p.metadata()["densification"]["cycles"] >= 1
+    assert abs(p.void_ratio - 0.528) <= 0.01, p
+    assert abs(p.pressure - 1e5) <= 0.02e5 and p.unbalanced_force <= 0.01
+    assert p.id == densified_key(spec) != spec.key()
+    rve = RVE(p.path)  # what was saved is what the RVE holds, with friction back at φ
+    s, _ = rve.stress_and_tangent()
+    assert abs(mean_stress(s) - 1e5) <= 0.02e5
+    assert abs(H.void_ratio(rve.volume, rve.radii) - 0.528) <= 0.01
+    assert np.abs(rve.contacts().shear_force).max() > 0
+    rve.close()
+    # progress lines (issue 15 item 5): no pressure nor unbalanced force before contacts exist
+    assert any("no contacts yet" in line for line in lines)
+    assert not any("nan" in line or "p=-0" in line for line in lines), lines
+    with monkeypatch.context() as m:  # a second request: from the cache, no DEM
+        m.setattr(packing_module, "consolidate", _no_dem)
+        m.setattr(packing_module, "densify", _no_dem)
+        again = prepare_packing(spec, tmp_path)
+    assert again.from_cache and again.path == p.path and again.method == "densified"
+    assert (again.void_ratio, again.id) == (p.void_ratio, p.id)
+
+
+@pytest.mark.requires_yade
+def test_densification_keeps_the_state_closer_to_e0(tmp_path):
+    """A first cycle that overshoots e0 by more than the state before it was above: that state
+    (saveTmp before the cycle, loadTmp after) is the one densified and saved."""
+    spec = PackingSpec(n_particles=100, seed=1)
+    start, out = tmp_path / "start.yade.gz", tmp_path / "out.yade.gz"
+    r0 = consolidate(start, radii=spec.radii(), seed=1, pressure=1e5, consolidation_friction=0.0,
+                     model=spec.contact, unbalanced_tol=0.005)
+    lines = []
+    r = densify(out, start_file=start, radii=spec.radii(), pressure=1e5,
+                void_ratio_target=r0.void_ratio - 1e-3, model=spec.contact,
+                unbalanced_tol=0.005, log=lines.append)
+    assert any("back to the state before the last cycle" in line for line in lines), lines
+    assert r.method == "densified" and r.cycles == 0
+    assert abs(r.void_ratio - r0.void_ratio) < 1e-3 and r.unbalanced_force <= 0.005
 
 
 @pytest.mark.parametrize("kwargs, field", [

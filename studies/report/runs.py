@@ -120,12 +120,9 @@ def achieved_void_ratio(scene, void_ratio: float | None = None) -> float | None:
 
     The scene holds only the target (rve.void_ratio); the packing is accepted within
     rve.void_ratio_tol of it, so the target is not the value to quote."""
-    from rve_sampling.packing import default_cache_dir
-    meta = default_cache_dir() / f"{packing_spec(scene, void_ratio).key()}.json"
-    try:
-        return float(json.loads(meta.read_text())["void_ratio"])
-    except (OSError, ValueError, KeyError):
-        return None
+    from rve_sampling.packing import cached_packing
+    packing = cached_packing(packing_spec(scene, void_ratio))   # friction control or densified
+    return None if packing is None else float(packing.void_ratio)
 
 
 def assign_slugs(runs: list[RunData]) -> None:
