@@ -55,8 +55,9 @@ def _cmd_packing(args) -> int:
     from rve_sampling.packing import prepare_packing
     p = prepare_packing(_packing_spec(args), log=print)
     print(f"{p.path}\n  e0={p.void_ratio:.4f} p0={p.pressure:.0f} Pa unbalanced={p.unbalanced_force:.4f} "
-          f"friction during consolidation={p.consolidation_friction:.4f} "
-          f"({'from cache' if p.from_cache else f'{p.dem_steps} DEM steps, {p.seconds:.1f} s'})")
+          + (f"friction during consolidation={p.consolidation_friction:.4f} "
+             if p.method == "friction" else "densified by frictionless strain cycling ")
+          + f"({'from cache' if p.from_cache else f'{p.dem_steps} DEM steps, {p.seconds:.1f} s'})")
     return 0
 
 
