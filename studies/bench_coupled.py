@@ -35,7 +35,7 @@ from pathlib import Path
 from coupled.run import run_scene
 from coupled.scene import load_scene
 from studies.band import Band, judge, make_band, run_cost
-from studies.cli import first_steps, packing_provider
+from studies.cli import parse_overrides, first_steps, packing_provider
 
 TODAY = {"rve.update": "restore", "parallel.transport": "resident", "solver.secant": False,
          "solver.noise_every": 0, "solver.anderson": 4, "solver.predictor": "extrapolate"}
@@ -61,13 +61,16 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=10, help="load steps to run (0: all)")
     ap.add_argument("--out", default="runs/bench_coupled")
     ap.add_argument("--json", help="write the table as JSON here too")
+    ap.add_argument("--set", action="append", default=[], metavar="section.key=value",
+                    help="scene overrides for every run (e.g. specimen.elements=[1,1,2])")
     ap.add_argument("--only", type=int, nargs="+", metavar="K",
                     help="run only these variants (1-based; 1 and the band always run)")
     a = ap.parse_args(argv)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    base = load_scene(a.scene)
-    common = {**first_steps(base, a.steps), **TODAY}
+    extra = parse_overrides(a.set)
+    base = load_scene(a.scene, extra)
+    common = {**extra, **first_steps(base, a.steps), **TODAY}
     print(f"== band: {a.scene}, first {common['loading.steps']} steps", flush=True)
     band = make_band(a.scene, out / "band", common, log=lambda m: print("  " + m, flush=True))
     provide = packing_provider(log=lambda m: None)

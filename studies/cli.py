@@ -61,7 +61,7 @@ def _cmd_packing(args) -> int:
     return 0
 
 
-def _parse_overrides(items):
+def parse_overrides(items):
     import tomllib
     out = {}
     for item in items or []:
@@ -99,7 +99,7 @@ def _cmd_run(args) -> int:
     from coupled.resources import check_resources
     from coupled.run_folder import RunFolder
     from coupled.scene import load_scene
-    scene = load_scene(args.scene, _parse_overrides(args.set))
+    scene = load_scene(args.scene, parse_overrides(args.set))
     if scene.parallel.backend == "mpi":
         _require_mpirun(args, "femxdem run")
         from mpi4py import MPI
@@ -165,7 +165,7 @@ def _cmd_compare(args) -> int:
 def _cmd_band(args) -> int:
     from coupled.scene import load_scene
     from .band import band_table, make_band
-    overrides = _parse_overrides(args.set)
+    overrides = parse_overrides(args.set)
     if args.steps:
         base = load_scene(args.scene, overrides)
         overrides.update(first_steps(base, args.steps))
