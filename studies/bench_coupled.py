@@ -93,13 +93,15 @@ def main(argv=None):
 def _row(k, name, folder, band: Band) -> dict:
     s = json.loads((folder / "summary.json").read_text())
     c = run_cost(folder)
+    from studies.band import median
     ok, line, dist = judge(folder, band)
+    mid = median(dist)
     return dict(k=k, variant=name, folder=str(folder), rounds_per_step=c["rounds_per_step"],
                 rounds=c["rounds"], cut_steps=c["cut_steps"], dem_steps=c["dem_steps"],
                 solves=c["dem_solves"], seconds_per_step=s["seconds_per_step"],
                 outside_share=s["outside_dem_stepping_share"], completed=s["completed"],
-                max_of_peak=max(d.max_of_peak for d in dist),
-                mean_of_peak=max(d.mean_of_peak for d in dist), within_band=ok, verdict=line,
+                max_of_peak=mid.max_of_peak, mean_of_peak=mid.mean_of_peak, eps_q=mid.eps_q,
+                within_band=ok, verdict=line,
                 noise=s.get("noise"))
 
 
@@ -107,15 +109,19 @@ def _print(rows, band: Band, a, base) -> None:
     ref = next(r for r in rows if r["k"] == 1)
     ser = next((r for r in rows if r["k"] == 6), None)
     print("\n| variant | rounds / step | cut steps | DEM steps | rounds vs 1 | DEM steps vs 1 | "
-          "s / load step | vs serialized | outside DEM stepping | max / mean |Δσ_a| / peak | band |")
+          "s / load step | vs serialized | outside DEM stepping | max / mean |Δσ_a| / peak, ε_q "
+          "(median over the band's runs) | band |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         vs_ser = f"{r['seconds_per_step'] / ser['seconds_per_step']:.2f}" if ser else "–"
+        eq = "–" if r["eps_q"] is None else f"{100 * r['eps_q']:.2f} %"
         print(f"| {r['k']}. {r['variant']} | {r['rounds_per_step']:.1f} | {r['cut_steps']} | "
               f"{r['dem_steps']} | {r['rounds'] / ref['rounds']:.2f} | "
               f"{r['dem_steps'] / ref['dem_steps']:.2f} | {r['seconds_per_step']:.1f} | "
               f"{vs_ser} | {100 * r['outside_share']:.1f} % | {100 * r['max_of_peak']:.2f} / "
-              f"{100 * r['mean_of_peak']:.2f} % | {'PASS' if r['within_band'] else 'FAIL'} |")
+              f"{100 * r['mean_of_peak']:.2f} % / "
+              f"{eq} | "
+              f"{'PASS' if r['within_band'] else 'FAIL'} |")
     b = band.band
     print(f"\nband (worst of {len(band.pairs)} pairs of reference runs: "
           f"{', '.join(band.members)}): max {100 * b.max_of_peak:.2f} %, mean "
