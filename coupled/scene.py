@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from .dem.rve import DIAGNOSTICS
+from .fem.newton import SolverOptions
 
 
 class SceneError(ValueError):
@@ -47,6 +48,9 @@ _VOID_RATIO = dict(lo=0.35, hi=1.2)
 # the scene name is a folder name (runs/NAME): no separators, no '..', nothing a shell mangles
 _FOLDER_NAME = (r"[A-Za-z0-9_][A-Za-z0-9._-]{0,99}", "a folder name: letters, digits, '.', "
                 "'_' or '-', not starting with '.' or '-', at most 100 characters")
+
+# the [solver] defaults are the FEM's own (one source): coupled.fem.newton.SolverOptions
+_SOLVER = SolverOptions()
 
 SECTIONS: dict[str, list[Key]] = {
     "scene": [
@@ -136,41 +140,41 @@ SECTIONS: dict[str, list[Key]] = {
         Key("steps", "int", 50, "load steps; <= 100000 bounds the run", lo=1, hi=100_000),
     ],
     "solver": [
-        Key("rtol_force", "float", 3e-2, "force residual / reaction for convergence (the DEM "
+        Key("rtol_force", "float", _SOLVER.rtol_force, "force residual / reaction for convergence (the DEM "
             "stress of a few-hundred-particle RVE is rough at ~1%: tighter stalls)", positive=True),
-        Key("rtol_disp", "float", 1e-2, "the authors' ||δu||/||Δu|| criterion", positive=True),
-        Key("criterion", "str", "force", "which criterion decides",
+        Key("rtol_disp", "float", _SOLVER.rtol_disp, "the authors' ||δu||/||Δu|| criterion", positive=True),
+        Key("criterion", "str", _SOLVER.criterion, "which criterion decides",
             choices=("force", "disp", "both", "either")),
-        Key("max_iterations", "int", 12, "Newton iterations per attempt; <= 200 bounds the RVE "
+        Key("max_iterations", "int", _SOLVER.max_iter, "Newton iterations per attempt; <= 200 bounds the RVE "
             "solves of one attempt", lo=1, hi=200),
-        Key("max_cuts", "int", 4, "halvings of a step that does not converge; <= 20 (a step "
+        Key("max_cuts", "int", _SOLVER.max_cuts, "halvings of a step that does not converge; <= 20 (a step "
             "halved 20 times is 1e-6 of itself)", lo=0, hi=20),
-        Key("predictor", "str", "extrapolate", "first Newton iterate of a step: the previous "
+        Key("predictor", "str", _SOLVER.predictor, "first Newton iterate of a step: the previous "
             "step's increment scaled ('extrapolate') or the committed tangent ('tangent', as "
             "the authors)", choices=("extrapolate", "tangent")),
-        Key("anderson", "int", 4, "Anderson acceleration depth of the Newton steps (0: plain "
+        Key("anderson", "int", _SOLVER.anderson, "Anderson acceleration depth of the Newton steps (0: plain "
             "Newton with the eq. 9 tangent, as the authors)", lo=0, hi=20),
-        Key("tangent_floor", "float", 0.0, "add this fraction of the isotropic part of the "
+        Key("tangent_floor", "float", _SOLVER.tangent_floor, "add this fraction of the isotropic part of the "
             "initial mean RVE tangent to the Newton matrix (not to the stress): keeps K regular "
             "where RVEs lose contacts (extension at low mean stress)", lo=0.0, hi=1.0),
-        Key("min_jacobian_ratio", "float", 0.02, "stop when an element's min/max det J falls "
+        Key("min_jacobian_ratio", "float", _SOLVER.min_jacobian_ratio, "stop when an element's min/max det J falls "
             "below this", lo=0.0, hi=1.0),
-        Key("secant", "bool", False, "soften every Gauss point's Newton matrix along its last "
+        Key("secant", "bool", _SOLVER.secant, "soften every Gauss point's Newton matrix along its last "
             "committed increment and the step's trial pairs (a positive-definite rank-one "
             "secant correction of eq. 9; the stress never sees it)"),
-        Key("secant_floor", "float", 0.2, "trust a pair only when its secant is at least this "
+        Key("secant_floor", "float", _SOLVER.secant_floor, "trust a pair only when its secant is at least this "
             "fraction of eq. 9's stiffness along it (softer: the peak, softening or DEM noise; "
             "eq. 9 is kept there)", positive=True, hi=1.0),
-        Key("noise_every", "int", 0, "estimate the DEM map's residual noise σ̂ every k steps "
+        Key("noise_every", "int", _SOLVER.noise_every, "estimate the DEM map's residual noise σ̂ every k steps "
             "(2 extra RVE rounds and a re-solve at the converged increment, restore updates "
             "only; 0: never)", lo=0, hi=100000),
-        Key("noise_k", "float", 2.0, "accept a stagnating Newton tail once rf <= rtol_force + "
+        Key("noise_k", "float", _SOLVER.noise_k, "accept a stagnating Newton tail once rf <= rtol_force + "
             "noise_k·σ̂ (and cut a step only above that band)", lo=0.0, hi=10.0),
-        Key("stagnation", "int", 3, "iterations of progress below σ̂ that make a tail "
+        Key("stagnation", "int", _SOLVER.stagnation, "iterations of progress below σ̂ that make a tail "
             "stagnant", lo=1, hi=50),
-        Key("anderson_noise", "bool", True, "once σ̂ is known: drop Anderson secants within "
+        Key("anderson_noise", "bool", _SOLVER.anderson_noise, "once σ̂ is known: drop Anderson secants within "
             "the noise and regularize the mixing with σ̂²"),
-        Key("anderson_restart", "float", 0.0, "restart the Anderson history when the residual "
+        Key("anderson_restart", "float", _SOLVER.anderson_restart, "restart the Anderson history when the residual "
             "rises by more than this factor (0: never)", lo=0.0, hi=10.0),
     ],
     "parallel": [

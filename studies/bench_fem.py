@@ -39,7 +39,8 @@ def bench(n_elements: int, repeats: int, solvers: list[str]):
     rule = HexS2Rule()
     mat = LinearElastic(50e6, 0.3, spec.n_elements * 8, initial_stress=-1e5 * np.eye(3))
     t = time.perf_counter()
-    s = Solver(spec, mat, platen_bc(spec), SolverOptions(), pressure=1e5)
+    s = Solver(spec, mat, platen_bc(spec), SolverOptions(rtol_force=1e-3, anderson=0,
+                                                         predictor="tangent"), pressure=1e5)
     setup = time.perf_counter() - t
     asm = s.asm
     rng = np.random.default_rng(0)

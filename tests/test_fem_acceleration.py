@@ -20,7 +20,8 @@ class StiffTangent(PressureDependentElastic):
 def _run(model_cls, steps=3, **opt):
     spec = cube_mesh(elements=(2, 2, 3))
     m = model_cls(spec.n_elements * 8, initial_stress=-P0 * np.eye(3))
-    s = Solver(spec, m, platen_bc(spec), SolverOptions(rtol_force=1e-6, max_iter=60, **opt),
+    s = Solver(spec, m, platen_bc(spec), SolverOptions(**{'rtol_force': 1e-6, 'max_iter': 60, 'anderson': 0,
+                                                        'predictor': 'tangent', **opt}),
                pressure=P0)
     for _ in s.run_loading(axial_loading(s.height0, 0.006, steps, pressure=P0)):
         pass
@@ -80,10 +81,11 @@ def test_only_verified_responses_commit():
     spec = cube_mesh(elements=(2, 2, 2))
     n = spec.n_elements * 8
     ref = Solver(spec, LinearElastic(60e6, 0.3, n, initial_stress=-P0 * np.eye(3)),
-                 platen_bc(spec), SolverOptions(rtol_force=1e-8), pressure=P0)
+                 platen_bc(spec), SolverOptions(rtol_force=1e-8, anderson=0, predictor="tangent"), pressure=P0)
     rec_ref = ref.solve_step(Increment(-2e-4 * ref.height0, P0))[-1]
     m = Approximate(n, initial_stress=-P0 * np.eye(3))
-    s = Solver(spec, m, platen_bc(spec), SolverOptions(rtol_force=1e-8, max_iter=80), pressure=P0)
+    s = Solver(spec, m, platen_bc(spec), SolverOptions(rtol_force=1e-8, max_iter=80, anderson=0, predictor="tangent"),
+               pressure=P0)
     rec = s.solve_step(Increment(-2e-4 * s.height0, P0))[-1]
     assert m.verified >= 1
     assert abs(rec.nominal_axial_stress - rec_ref.nominal_axial_stress) < 1e-6 * rec_ref.nominal_axial_stress

@@ -8,11 +8,15 @@ from coupled.fem import (ElementInversion, FEMError, Increment, LinearElastic, N
                          project_to_nodes)
 
 P0 = 1e5
+# plain Newton with the exact tangent to a tight tolerance: what analytic verification wants
+# (SolverOptions' defaults are the scene's, for a noisy DEM material)
+ANALYTIC = dict(rtol_force=1e-3, max_iter=15, max_cuts=5, anderson=0, predictor="tangent")
 
 
 def _solver(spec, mat=None, bc=None, **opt):
     mat = mat or PressureDependentElastic(spec.n_elements * 8, initial_stress=-P0 * np.eye(3))
-    return Solver(spec, mat, bc or platen_bc(spec), SolverOptions(**opt), pressure=P0)
+    return Solver(spec, mat, bc or platen_bc(spec), SolverOptions(**{**ANALYTIC, **opt}),
+                  pressure=P0)
 
 
 def test_newton_quadratic_convergence():
@@ -82,7 +86,7 @@ def test_step_cutting_rescues_large_increment():
 def test_inverted_element_is_reported_state_kept():
     spec = cube_mesh(elements=(2, 2, 2))
     mat = LinearElastic(50e6, 0.3, spec.n_elements * 8)
-    s = Solver(spec, mat, platen_bc(spec), SolverOptions(max_cuts=0))
+    s = Solver(spec, mat, platen_bc(spec), SolverOptions(**{**ANALYTIC, 'max_cuts': 0}))
     stress0 = mat.stress.copy()
     with pytest.raises(ElementInversion) as info:
         s.solve_step(Increment(-1.3 * spec.height))
@@ -94,7 +98,7 @@ def test_inverted_element_is_reported_state_kept():
     assert np.all(s.u == 0) and np.array_equal(mat.stress, stress0) and s.records == []
     # with cutting allowed the run goes as far as it can, then stops cleanly
     s = Solver(spec, LinearElastic(50e6, 0.3, spec.n_elements * 8), platen_bc(spec),
-               SolverOptions(max_cuts=12, min_step_fraction=1e-4))
+               SolverOptions(**{**ANALYTIC, 'max_cuts': 12}, min_step_fraction=1e-4))
     recs = list(s.run_loading([Increment(-1.3 * spec.height)], on_failure="stop"))
     print(s.failure)
     assert isinstance(s.failure, ElementInversion) and recs and s.records == recs
@@ -115,7 +119,7 @@ class _NaNAt(LinearElastic):
 def test_non_finite_response_names_gauss_point():
     spec = cube_mesh(elements=(2, 2, 2))
     s = Solver(spec, _NaNAt(50e6, 0.3, spec.n_elements * 8), platen_bc(spec),
-               SolverOptions(max_cuts=1))
+               SolverOptions(**{**ANALYTIC, 'max_cuts': 1}))
     with pytest.raises(NonFiniteResponse) as info:
         s.solve_step(Increment(-1e-4))
     assert list(info.value.gauss_points) == [13] and "element 1, point 5" in str(info.value)
@@ -184,7 +188,7 @@ def test_gravity_body_force_balance():
     spec = cube_mesh(elements=(2, 2, 3))
     rho = 2000.0
     mat = LinearElastic(50e6, 0.3, spec.n_elements * 8)
-    s = Solver(spec, mat, platen_bc(spec, density=rho), SolverOptions(rtol_force=1e-10))
+    s = Solver(spec, mat, platen_bc(spec, density=rho), SolverOptions(**{**ANALYTIC, 'rtol_force': 1e-10}))
     rec = s.solve_step(Increment(0.0))[-1]
     bot = np.unique(spec.facets["bottom"])
     r = (s.asm.internal_force(s.geom, s.stress) - s.f_body).reshape(-1, 3)
@@ -199,7 +203,7 @@ def test_progress_callback_and_records():
     spec = cube_mesh(elements=(2, 2, 2))
     seen = []
     s = Solver(spec, PressureDependentElastic(64, initial_stress=-P0 * np.eye(3)),
-               platen_bc(spec), SolverOptions(rtol_force=1e-8), pressure=P0,
+               platen_bc(spec), SolverOptions(**{**ANALYTIC, 'rtol_force': 1e-8}), pressure=P0,
                progress=seen.append)
     recs = list(s.run_loading(axial_loading(s.height0, 0.002, 2, pressure=P0)))
     assert len(recs) == 2 and [r.step for r in recs] == [1, 2]

@@ -53,7 +53,8 @@ class NoisyStiff(Material):
 def _solver(**opt):
     spec = cube_mesh(size=(0.05, 0.05, 0.1), elements=(1, 1, 2))
     mat = NoisyStiff(spec.n_elements * 8)
-    o = SolverOptions(rtol_force=2e-3, max_iter=12, max_cuts=1, **opt)
+    o = SolverOptions(**{'rtol_force': 2e-3, 'max_iter': 12, 'max_cuts': 1, 'anderson': 0,
+                         'predictor': 'tangent', **opt})
     return Solver(spec, mat, platen_bc(spec), o, pressure=P0), spec
 
 

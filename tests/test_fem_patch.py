@@ -17,7 +17,7 @@ def _patch(spec, rule=None, updated=False, objective=False, grad=A):
     bc = prescribed_bc(spec, b, exact[b])
     mat = LinearElastic(60e6, 0.3, spec.n_elements * rule.n_qp,
                         initial_stress=-1e5 * np.eye(3), objective=objective)
-    s = Solver(spec, mat, bc, SolverOptions(updated_geometry=updated, rtol_force=1e-11,
+    s = Solver(spec, mat, bc, SolverOptions(updated_geometry=updated, rtol_force=1e-11, anderson=0, predictor="tangent",
                                             max_iter=8), rule=rule)
     rec = s.solve_step(Increment(top_uz=1.0))[-1]
     scale = np.abs(grad).max() * spec.height
@@ -80,7 +80,8 @@ def test_confined_elastic_column_closed_form(kind):
     E, nu, p0, dp = 50e6, 0.25, 1e5, 2.5e4
     mat = LinearElastic(E, nu, spec.n_elements * 8, initial_stress=-p0 * np.eye(3), objective=False)
     bc = platen_bc(spec, top="smooth", bottom="smooth")
-    s = Solver(spec, mat, bc, SolverOptions(updated_geometry=False, rtol_force=1e-12), pressure=p0)
+    s = Solver(spec, mat, bc, SolverOptions(updated_geometry=False, rtol_force=1e-12, anderson=0,
+                                          predictor="tangent"), pressure=p0)
     h = spec.height
     w = -2e-3 * h
     rec = s.solve_step(Increment(top_uz=w, pressure=p0 + dp))[-1]

@@ -68,7 +68,8 @@ def test_cylinder_stretched_until_elements_invert_stops_cleanly():
     spec = cylinder_mesh(n_core=1, n_ring=1, n_z=2)
     mat = LinearElastic(50e6, 0.45, spec.n_elements * 8)
     s = Solver(spec, mat, platen_bc(spec), SolverOptions(max_cuts=12, min_step_fraction=1e-4,
-                                                         max_iter=20))
+                                                         max_iter=20, anderson=0,
+                                                         predictor="tangent", rtol_force=1e-3))
     recs = list(s.run_loading([Increment(+3.0 * spec.height)], on_failure="stop"))
     assert isinstance(s.failure, ElementInversion)
     msg = str(s.failure)

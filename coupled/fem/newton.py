@@ -109,14 +109,16 @@ def axial_loading(height: float, axial_strain: float, n_steps: int,
 
 @dataclass
 class SolverOptions:
-    """Newton and step-control options (defaults suit a noisy DEM material)."""
+    """Newton and step-control options. The defaults of the options a scene sets ([solver]
+    keys) are the scene's: coupled/scene.py reads them from here, so there is one source
+    (they suit a noisy DEM material; analytic verification passes its own)."""
 
-    rtol_force: float = 1e-3      # ||R_free|| / max(||reaction||, ||f_ext||)
+    rtol_force: float = 3e-2      # ||R_free|| / max(||reaction||, ||f_ext||)
     atol_force: float = 0.0       # N, absolute alternative
     rtol_disp: float = 1e-2       # ||δ|| / ||Δu|| (the authors' criterion)
     criterion: str = "force"      # force | disp | both | either
-    max_iter: int = 15
-    max_cuts: int = 5
+    max_iter: int = 12
+    max_cuts: int = 4
     min_step_fraction: float = 1.0 / 64
     updated_geometry: bool = True
     pressure_stiffness: bool = True   # follower-load stiffness in the Newton matrix
@@ -128,12 +130,12 @@ class SolverOptions:
     # Anderson acceleration of the Newton steps (depth m; 0 = plain Newton). The RVE tangent
     # (eq. 9) is the contacts' elastic stiffness, far stiffer than a yielding packing, so plain
     # iterations contract only linearly; mixing the last m steps restores fast convergence.
-    anderson: int = 0
+    anderson: int = 4
     # first iterate of a step: "tangent" solves K_n δ = R_n with the committed tangent;
     # "extrapolate" scales the previous step's converged Δu to this step's platen increment
     # (monotonic loading: the pattern of the last step is a far better guess than the
     # elastic tangent of a yielding material), falling back to "tangent" at the first step
-    predictor: str = "tangent"
+    predictor: str = "extrapolate"
     # Newton-matrix regularization: add this fraction of the isotropic part of the initial
     # mean tangent to every Gauss point's tangent in K (never to the stress, so converged
     # states are unchanged). An RVE that loses its contacts (extension at low mean stress)
