@@ -62,3 +62,16 @@ def test_compare_without_a_band_gives_no_verdict(band, tmp_path):
     r = femx("compare", d / "band" / "reference", d / "band" / "anderson-1",
              "--out", tmp_path / "c", ok=False)
     assert r.returncode == 2 and r.stdout.startswith("NO VERDICT")
+
+
+def test_noise_of_a_real_rve_scene_is_positive_finite_and_below_the_tolerance(tmp_path,
+                                                                              packing_cache):
+    """σ̂ measured on real 60-particle RVEs (restore updates) at every step."""
+    out = tmp_path / "run"
+    femx("run", scene(tmp_path, steps=2, strain=0.004), "--set", "solver.noise_every=1",
+         "--set", "rve.update=restore", "--out", out)
+    s = json.loads((out / "summary.json").read_text())
+    hist = s["noise"]["history"]
+    assert [k for k, _ in hist] == [1, 2]
+    rtol = s["scheme"]["solver"]["rtol_force"]
+    assert all(0 < v < rtol for _, v in hist), hist
