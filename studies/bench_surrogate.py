@@ -2,7 +2,7 @@
 one of the same scene, side by side in one process, then ``femxdem compare`` on the pair.
 
     .venv/bin/python studies/bench_surrogate.py --model runs/model.pt [--steps 0]
-        [--scene studies/scenes/default.toml] [--out runs/bench_surrogate]
+        [--scene studies/scenes/bench.toml] [--out runs/bench_surrogate]
 
 The model must come from ``femxdem dataset`` + ``femxdem train`` (not from this scene's own
 log). Prints the comparison's verdict line; the report is ``OUT/compare/report.md``.
@@ -23,7 +23,7 @@ from studies.compare import compare
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--model", required=True, help="MODEL.pt from femxdem train")
-    ap.add_argument("--scene", default=str(Path(__file__).parent / "scenes" / "default.toml"))
+    ap.add_argument("--scene", default=str(Path(__file__).parent / "scenes" / "bench.toml"))
     ap.add_argument("--steps", type=int, default=0, help="first load steps only (0: all)")
     ap.add_argument("--out", default="runs/bench_surrogate")
     a = ap.parse_args(argv)

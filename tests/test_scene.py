@@ -68,6 +68,7 @@ def test_default_scene_file_is_valid():
     from coupled.scene import load_scene
     sc = load_scene(Path(__file__).parents[1] / "studies" / "scenes" / "default.toml")
     assert sc.loading.test == "ctc" and sc.material.kind == "dem"
+    assert sc.rve.update == "restore"      # `make run` runs the reference scheme
 
 
 @pytest.mark.parametrize("variant", ["paper", "small"])
