@@ -99,7 +99,7 @@ def test_results_and_outputs_of_a_run(reference):
     m = meshio.read(reference / "vtk" / "step_00003.vtu")
     assert sum(len(c.data) for c in m.cells) == spec.n_elements == 2
     np.testing.assert_allclose(m.point_data["displacement"],
-                               spec.fill_quadratic(r["node_displacement"][-1]))
+                               spec.fill_quadratic(r["node_displacement"].values[-1]))
     # the run folder keeps the scene it ran, as the scene parser reads it back
     from coupled.scene import load_scene
     assert load_scene(reference / "scene.toml").to_toml() == (reference / "scene.toml").read_text()

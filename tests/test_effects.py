@@ -151,6 +151,6 @@ checkpoint_every = 0
             assert not any(k in ds for k in ("gp_void_ratio", "gp_fabric_anisotropy",
                                              "gp_mean_rotation", "gp_coordination_number"))
         assert sorted(p.name for p in (tmp_path / name).iterdir()) == [
-            "results.nc", "scene.toml", "summary.json"]       # no log, VTK, figures
+            "results.nc", "run.json", "run.lock", "scene.toml", "summary.json"]  # no log, VTK, figures
     print(spread)
     assert spread["field"] > 3 * spread["uniform"]

@@ -1,9 +1,15 @@
 """Where the workers run: this process, local processes, or MPI ranks (a :class:`Backend`).
 
-A backend carries one ``(command, payload)`` message to each worker's :class:`RVEHost` and
-brings back a :class:`Reply` per worker. Each worker runs YADE single-threaded. Results do
-not depend on the backend or the number of workers: every RVE is computed on its own, from
-its own state, in the same order of operations.
+A backend carries one ``(command, payload)`` message to each worker's shard host and brings
+back a :class:`Reply` per worker. Each worker runs YADE single-threaded. Results do not depend
+on the backend or the number of workers: every RVE is computed on its own, from its own state,
+in the same order of operations.
+
+The shard host (:class:`~.snapshot.ShardHost`) is an :class:`RVEHost` in the worker's process
+(checkpoint restores) or, with ``[rve] restore = "fork"``, the relay to the worker's snapshot
+process (coupled/pool/snapshot.py): the process that talks to the master (a pipe, an MPI rank,
+the serial backend's own process) stays the same and never forks; the snapshot and its trial
+children never call MPI.
 """
 from __future__ import annotations
 
@@ -13,7 +19,7 @@ import traceback
 from dataclasses import dataclass
 from typing import Any, Protocol, Sequence
 
-from .host import RVEHost
+from .snapshot import ShardHost, SnapshotLost
 
 
 @dataclass(frozen=True)
@@ -62,11 +68,14 @@ class Backend(Protocol):
     def close(self) -> None: ...
 
 
-def answer(host: RVEHost, cmd: str, payload) -> Reply:
-    """Run one command on a host; an exception travels back as its traceback."""
+def answer(host: ShardHost, cmd: str, payload, fatal: tuple = ()) -> Reply:
+    """Run one command on a host; an exception travels back as its traceback (those of
+    ``fatal`` propagate: the worker ends)."""
     t0, s0 = time.perf_counter(), host.stepping
     try:
         value, ok = host.handle(cmd, payload), True
+    except fatal:
+        raise
     except Exception:  # the master re-raises with the worker's traceback
         value, ok = traceback.format_exc(), False
     return Reply(ok, value, time.perf_counter() - t0, host.stepping - s0)
@@ -84,7 +93,7 @@ class SerialBackend:
     name = "serial"
 
     def __init__(self):
-        self.host = RVEHost(0)
+        self.host = ShardHost(0)
 
     @property
     def n_workers(self) -> int:
@@ -106,13 +115,18 @@ class SerialBackend:
 
 def _process_worker(conn, worker):
     os.environ["OMP_NUM_THREADS"] = "1"
-    host = RVEHost(worker)
+    host = ShardHost(worker)
     while True:
         try:
             cmd, payload = conn.recv()
         except EOFError:
             return
-        conn.send(answer(host, cmd, payload))
+        try:
+            reply = answer(host, cmd, payload, fatal=(SnapshotLost,))
+        except SnapshotLost as exc:  # the RVEs are gone: end, so the master restarts this worker
+            print(f"warning: {exc}", flush=True)
+            os._exit(3)
+        conn.send(reply)
         if cmd == "close":
             return
 
@@ -245,7 +259,7 @@ def mpi_worker_loop() -> None:
     """What ranks > 0 run: answer the master until it says close."""
     from mpi4py import MPI
     comm = MPI.COMM_WORLD
-    host = RVEHost(comm.Get_rank() - 1)
+    host = ShardHost(comm.Get_rank() - 1)
     while True:
         cmd, payload = comm.recv(source=0, tag=1)
         comm.send(answer(host, cmd, payload), dest=0, tag=2)

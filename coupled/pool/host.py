@@ -23,6 +23,7 @@ class RVEOptions:
     steps_per_strain: float = 1.0e5
     min_steps: int = 2
     update: str = "restore"          # restore | incremental
+    restore: str = "fork"            # update = restore: fork (snapshot process) | checkpoint
     restore_ratio: float = 0.5       # incremental: restore when |δ| > ratio·max_points |∇Δu|
     checkpoint_every: int = 1        # incremental: commits between in-memory RVE checkpoints
     diagnostics: tuple = ()
@@ -68,11 +69,17 @@ class RVEHost:
     """The RVEs of one shard, resident in this process; answers the pool's commands.
 
     ``stepping``: seconds this host spent in DEM stepping (solves and replays), read by the
-    command wrapper for the round's timing.
+    command wrapper for the round's timing. ``snapshots``: this host lives in the fork scheme
+    (coupled/pool/snapshot.py), where the snapshot process is the start-of-step state: no
+    in-memory checkpoints (``saveTmp``), and a restore is a fresh fork
+    (:meth:`start_from_snapshot`).
     """
 
-    def __init__(self, worker: int = 0):
+    def __init__(self, worker: int = 0, snapshots: bool = False):
         self.worker = worker
+        self.snapshots = snapshots
+        self.at_start = set()     # fork: points back at the start of the step (their restore)
+        self.extra_seconds = {}   # fork: gauss point -> its share of the fork (a restore)
         self.rves = {}        # gauss point -> RVE
         self.applied = {}     # gauss point -> ∇Δu the RVE holds since the start of the step
         self.last = {}        # gauss point -> the last trial's result
@@ -106,12 +113,19 @@ class RVEHost:
         return out
 
     def _checkpoint(self, gp) -> None:
-        self.rves[gp].checkpoint()
+        if not self.snapshots:    # fork: the snapshot process is the checkpoint
+            self.rves[gp].checkpoint()
         self.applied[gp], self.replay[gp], self.pending[gp] = None, [], []
 
     def _restore(self, gp) -> int:
         """Back to the start of the step: the checkpoint, then the committed increments since
         it (the same operations as the first time); returns the DEM steps replayed."""
+        if gp in self.at_start:   # forked from the snapshot: it is at the start of the step
+            self.at_start.discard(gp)
+            self.restores += 1
+            return 0
+        if self.snapshots:
+            raise RuntimeError(f"gauss point {gp}: a fork restore needs a fresh fork")
         rve = self.rves[gp]
         rve.restore()
         self.restores += 1
@@ -120,6 +134,27 @@ class RVEHost:
         if self.replay[gp]:
             self.stepping += time.perf_counter() - t0
         return steps
+
+    def start_from_snapshot(self, applied: dict, fresh: set, seconds: float) -> None:
+        """This process was just forked from the snapshot: every RVE is at the start of the
+        step. The points of ``fresh`` are restored (their next trial solves anew; the fork,
+        ``seconds``, was their restore and is shared among them); the other points of
+        ``applied`` (gauss point -> the ∇Δu of its last trial this step) are brought back to
+        that trial's state by solving it again: the same operations from the same state, the
+        same numbers bit for bit (DEM stepping this host counts, no DEM solve of a round)."""
+        share = seconds / max(1, len(fresh))
+        for gp, g in applied.items():
+            self.applied[gp] = np.array(g, float)
+            if gp in fresh:
+                self.at_start.add(gp)
+                self.extra_seconds[gp] = share
+                continue
+            t0 = time.perf_counter()
+            res = self.rves[gp].solve(g)
+            self.stepping += res.step_seconds
+            self.pending[gp] = [self.applied[gp]]
+            self.last[gp] = TrialResult(res.stress, res.tangent, res.dem_steps,
+                                        time.perf_counter() - t0, res.step_seconds, self.worker)
 
     def cmd_save(self, folder) -> dict:
         for gp, rve in self.rves.items():
@@ -153,7 +188,8 @@ class RVEHost:
 
         The first trial of a step starts from the committed state, which is the RVE's current
         state. Later trials either restart from the start of the step (update = 'restore',
-        the authors' scheme) or, with update = 'incremental', apply only the correction from
+        the authors' scheme: from the in-memory checkpoint, or, in the fork scheme, as the
+        fresh fork of the snapshot this process is) or, with update = 'incremental', apply only the correction from
         the previous trial's state (no restore; the committed state then carries the iteration
         path of its step), except after a step cut (the increment shrank: a correction would
         unload the packing), which restores. Incremental runs keep an in-memory checkpoint
@@ -169,7 +205,8 @@ class RVEHost:
                 out[gp] = TrialResult(last.stress, last.tangent, 0, 0.0, 0.0, self.worker,
                                       repeated=True)
                 continue
-            replayed, restored, t0 = 0, False, time.perf_counter()
+            replayed, restored = 0, False
+            t0 = time.perf_counter() - self.extra_seconds.pop(gp, 0.0)
             if prev is None:
                 applied = g
             elif self.options.update == "incremental" and \
