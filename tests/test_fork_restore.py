@@ -56,6 +56,14 @@ def snapshot_processes() -> list[int]:
     return found
 
 
+def subreaper() -> int:
+    """This process's PR_GET_CHILD_SUBREAPER flag."""
+    import ctypes
+    flag = ctypes.c_int(0)
+    ctypes.CDLL(None).prctl(37, ctypes.byref(flag), 0, 0, 0)
+    return flag.value
+
+
 def reference(path, committed: list, trial, diagnostics=()):
     """The solve of ``trial`` from the state the committed increments lead to, all in
     memory in one RVE (no checkpoint, no restore, no fork)."""
@@ -73,7 +81,8 @@ def test_fork_restores_are_the_committed_state_bit_for_bit(dense100):
     """Three load steps on two RVEs, each step's trials a, b, a (back), c, c (repeated), then
     commit: every trial equals, bit for bit, the solve of its increment from the committed
     state in memory; the commit's diagnostics are those of the last trial's state; at most a
-    snapshot and one trial child exist, and every replaced snapshot is reaped."""
+    snapshot and one trial child exist, every replaced snapshot is reaped, and this process
+    (the relay) is a subreaper only during commits."""
     from coupled.pool import Assignment, RVEOptions
     from coupled.pool.snapshot import ShardHost
     path = str(dense100.path)
@@ -82,6 +91,7 @@ def test_fork_restores_are_the_committed_state_bit_for_bit(dense100):
     host.handle("load", (opts, [Assignment(p, path, "dense100") for p in range(2)]))
     committed = {0: [], 1: []}
     seen = set()
+    before = subreaper()
     for step in range(3):
         trials = [1.0, 1.3, 1.0, 0.8, 0.8]
         for k, s in enumerate(trials):
@@ -95,6 +105,7 @@ def test_fork_restores_are_the_committed_state_bit_for_bit(dense100):
             assert len(alive) <= 2, alive        # the snapshot and one trial child
             seen.update(alive)
         diags = host.handle("commit", None)
+        assert subreaper() == before
         for p in range(2):
             committed[p].append(grad(trials[-1] + step, p))
             _, d = reference(path, committed[p][:-1], committed[p][-1], opts.diagnostics)

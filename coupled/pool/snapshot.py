@@ -21,9 +21,11 @@ The processes of one worker (``[rve] restore = "fork"``, update = "restore")::
 * At most S and one T hold RVEs at any time (T is killed before the next fork); T shares with
   S every page the DEM has not written since the fork.
 
-Who dies with whom: S and T carry ``PR_SET_PDEATHSIG`` (SIGKILL when their parent dies) and
-R is a child subreaper (``PR_SET_CHILD_SUBREAPER``), so a promoted T is adopted by R when S
-exits and R reaps the old snapshots; every blocking read ends its process on EOF. A killed R
+Who dies with whom: S and T carry ``PR_SET_PDEATHSIG`` (SIGKILL when their parent dies); R
+is a child subreaper (``PR_SET_CHILD_SUBREAPER``) during each commit only, so that the
+promoted T is adopted by R when S exits (T answers the commit once adopted) and no other
+orphan is (R, possibly the master, would have to reap it); R reaps the old snapshots; every
+blocking read ends its process on EOF. A killed R
 takes S and T with it; a killed S takes T with it and R reports :class:`SnapshotLost` (a local
 worker then ends, so that the master restarts it and replays its journal); a T that dies in a
 round is forked again once from S (the committed state is still there).
@@ -141,14 +143,19 @@ class ShardHost:
         return value
 
 
-_subreaper = False
+class _Adopting:
+    """This process is a child subreaper inside the block (as it was before, after it)."""
 
+    def __enter__(self):
+        flag = ctypes.c_int(0)
+        _prctl(_PR_GET_CHILD_SUBREAPER, ctypes.byref(flag))
+        self.before = flag.value
+        if not self.before:
+            _prctl(_PR_SET_CHILD_SUBREAPER, 1)
 
-def _become_subreaper() -> None:
-    global _subreaper
-    if not _subreaper:
-        _prctl(_PR_SET_CHILD_SUBREAPER, 1)
-        _subreaper = True
+    def __exit__(self, *exc):
+        if not self.before:
+            _prctl(_PR_SET_CHILD_SUBREAPER, 0)
 
 
 def _snapshot_env() -> dict:
@@ -167,7 +174,6 @@ class SnapshotClient:
     that a commit replaced (this process is their subreaper)."""
 
     def __init__(self, worker: int):
-        _become_subreaper()
         mine, theirs = socket.socketpair()
         code = (f"from coupled.pool.snapshot import serve; "
                 f"serve({theirs.fileno()}, {os.getpid()}, {int(worker)})")
@@ -181,8 +187,13 @@ class SnapshotClient:
 
     def call(self, cmd: str, payload):
         try:
-            self.conn.send((cmd, payload))
-            status, value, stepping, pid = self.conn.recv()
+            if cmd == "commit":      # the trial child becomes the snapshot: adopt it
+                with _Adopting():
+                    self.conn.send((cmd, payload))
+                    status, value, stepping, pid = self.conn.recv()
+            else:
+                self.conn.send((cmd, payload))
+                status, value, stepping, pid = self.conn.recv()
         except (EOFError, OSError) as exc:
             raise SnapshotLost(f"worker {self.worker}: its snapshot process (pid {self.pid}) "
                                f"ended ({exc.__class__.__name__}); its RVE states are gone") from exc
@@ -289,7 +300,7 @@ class Snapshot:
 
     def _adopted(self) -> None:
         """After a promotion: wait until the relay adopted this process (the old snapshot
-        exited), then die with the relay."""
+        exited), then die with the relay (exit if it is gone)."""
         if self.adopt_from is None:
             return
         deadline = time.monotonic() + 30
@@ -300,7 +311,6 @@ class Snapshot:
 
     def _snapshot_turn(self) -> None:
         cmd, payload = _recv(self.up)
-        self._adopted()
         if cmd == "trial":
             return self._round(payload)
         if cmd == "commit":
@@ -446,4 +456,5 @@ class Snapshot:
             status, value = "ok", self.host.cmd_commit(diagnose)
         except Exception:
             status, value = "error", traceback.format_exc()
+        self._adopted()              # the relay is a subreaper until this answer
         self._reply(status, value, self.host.stepping - s0)
