@@ -114,8 +114,8 @@ SECTIONS: dict[str, list[Key]] = {
             "update = 'restore': how a trial gets back to the start of the step. 'fork': each "
             "worker keeps its RVEs at the committed state in a snapshot process and solves "
             "every trial round in a forked copy-on-write child of it (exact: the committed "
-            "state in memory, bit for bit; ~10x cheaper than a checkpoint restore, no saveTmp "
-            "at commit; Linux). 'checkpoint': YADE's saveTmp/loadTmp in the worker (the "
+            "state in memory, bit for bit; a restore and its first step measured 7-8x cheaper "
+            "than loadTmp's, no saveTmp at commit; Linux). 'checkpoint': YADE's saveTmp/loadTmp in the worker (the "
             "restored scene is deserialized: its trials differ from fork's by round-off). "
             "'fork' falls back to 'checkpoint' where fork cannot be used; incremental updates "
             "always use checkpoints (docs/dem.md, Restores)", choices=("fork", "checkpoint")),

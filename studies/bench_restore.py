@@ -264,7 +264,7 @@ def part1(sizes, n_rves, repeats):
     return dict(rows=rows, hosts={str(k): v for k, v in hosts.items()}, cow_fault_us=fault)
 
 
-def part2(scene_path, steps, spes, out):
+def part2(scene_path, steps, spes, out, cycles=1):
     from coupled.run import run_scene
     from coupled.scene import load_scene
     from studies.bench_coupled import first_steps
@@ -278,34 +278,68 @@ def part2(scene_path, steps, spes, out):
     provide = packing_provider(log=lambda m: None)
     rows = []
     for spe in spes:
-        for name, over in variants:
-            sc = load_scene(scene_path, {**common, "rve.update": "restore",
-                                         "rve.steps_per_strain": spe, **over})
-            folder = Path(out) / f"spe{spe:g}-{over.get('parallel.transport', over['rve.restore'])}"
-            print(f"== {name}, {spe:g} DEM steps per unit strain: {common['loading.steps']} "
-                  "steps", flush=True)
-            folder.parent.mkdir(parents=True, exist_ok=True)
-            s = run_scene(sc, folder, provide, log=lambda m: None, overwrite=True)
-            rows.append(dict(spe=spe, variant=name, completed=s["completed"],
-                             per_step=s["seconds_per_step"],
-                             per_solve=s["loop_seconds"] / max(1, s["dem_solves"]),
-                             outside=s["outside_dem_stepping_share"], solves=s["dem_solves"],
-                             restores=s["restores"], dem_steps=s["dem_steps"],
-                             newton=float(np.mean(s["newton_iterations"]))))
-            print(f"   {s['seconds_per_step']:.2f} s per load step, "
-                  f"{100 * s['outside_dem_stepping_share']:.1f} % outside DEM stepping", flush=True)
+        for cycle in range(cycles):      # the variants in turn, so that load drifts hit all
+            for name, over in variants:
+                sc = load_scene(scene_path, {**common, "rve.update": "restore",
+                                             "rve.steps_per_strain": spe, **over})
+                kind = over.get("parallel.transport", over["rve.restore"])
+                folder = Path(out) / f"spe{spe:g}-{kind}-{cycle}"
+                print(f"== {name}, {spe:g} DEM steps per unit strain: "
+                      f"{common['loading.steps']} steps (cycle {cycle + 1}/{cycles})", flush=True)
+                folder.parent.mkdir(parents=True, exist_ok=True)
+                s = run_scene(sc, folder, provide, log=lambda m: None, overwrite=True)
+                rows.append(_row(spe, cycle, name, s))
+                print(f"   {s['seconds_per_step']:.2f} s per load step, "
+                      f"{100 * s['outside_dem_stepping_share']:.1f} % outside DEM stepping",
+                      flush=True)
+    _scene_table(rows, scene_path, common, base, cycles)
+    return rows
+
+
+def _row(spe, cycle, name, s) -> dict:
+    return dict(spe=spe, cycle=cycle, variant=name, completed=s["completed"],
+                per_step=s["seconds_per_step"],
+                per_solve=s["loop_seconds"] / max(1, s["dem_solves"]),
+                outside=s["outside_dem_stepping_share"], solves=s["dem_solves"],
+                restores=s["restores"], dem_steps=s["dem_steps"],
+                newton=float(np.mean(s["newton_iterations"])))
+
+
+def _scene_table(rows, scene_path, common, base, cycles) -> None:
     print(f"\nscene {scene_path} with rve.update = restore, first {common['loading.steps']} load "
           f"steps, {base.specimen.elements} elements, {base.rve.particles}-particle RVEs, "
           f"backend {base.parallel.backend} ({base.parallel.workers or os.cpu_count()} workers)\n")
-    print("| DEM steps per unit strain | variant | s / load step | s / DEM solve | "
-          "solve vs serialized | outside DEM stepping | DEM solves | restores | Newton its/step |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("| DEM steps per unit strain | cycle | variant | s / load step | s / DEM solve | "
+          "solve vs serialized | outside DEM stepping | outside ms / solve | µs / DEM step | "
+          "DEM solves | restores | Newton its/step |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        ser = next(x for x in rows if x["spe"] == r["spe"] and x["variant"].startswith("serialized"))
-        print(f"| {r['spe']:g} | {r['variant']} | {r['per_step']:.2f} | {r['per_solve']:.4f} | "
+        ser = next(x for x in rows if x["spe"] == r["spe"] and x["cycle"] == r["cycle"]
+                   and x["variant"].startswith("serialized"))
+        stepping = r["per_solve"] * (1 - r["outside"])          # DEM stepping per solve
+        r["us_per_dem_step"] = 1e6 * stepping * r["solves"] / max(1, r["dem_steps"])
+        print(f"| {r['spe']:g} | {r['cycle'] + 1} | {r['variant']} | {r['per_step']:.2f} | "
+              f"{r['per_solve']:.4f} | "
               f"{ser['per_solve'] / r['per_solve']:.2f}x | {100 * r['outside']:.1f} % | "
+              f"{1e3 * r['per_solve'] * r['outside']:.1f} | {r['us_per_dem_step']:.0f} | "
               f"{r['solves']} | {r['restores']} | {r['newton']:.1f} |")
-    return rows
+        r["vs_serialized"] = ser["per_solve"] / r["per_solve"]
+    print("\n(the machine is shared: µs / DEM step, the critical path's DEM stepping per DEM "
+          "step of all workers, shows how fast the DEM stepped during each variant; the "
+          "outside-stepping time per solve is what the transport and restores add)")
+    if cycles > 1:
+        print(f"\nmedians over {cycles} cycles (per cycle: the variants one after the other)\n")
+        print("| DEM steps per unit strain | variant | s / load step | s / DEM solve | "
+              "solve vs serialized: median [min, max] | outside DEM stepping |")
+        print("|---|---|---|---|---|---|")
+        for spe in sorted({r["spe"] for r in rows}):
+            for name in dict.fromkeys(r["variant"] for r in rows):
+                rs = [r for r in rows if r["spe"] == spe and r["variant"] == name]
+                med = lambda k: statistics.median(r[k] for r in rs)  # noqa: E731
+                ratios = [r["vs_serialized"] for r in rs]
+                print(f"| {spe:g} | {name} | {med('per_step'):.2f} | {med('per_solve'):.4f} | "
+                      f"{statistics.median(ratios):.2f}x [{min(ratios):.2f}, {max(ratios):.2f}] | "
+                      f"{100 * med('outside'):.1f} % |")
 
 
 def main(argv=None):
@@ -318,6 +352,8 @@ def main(argv=None):
     ap.add_argument("--scene-file", default=None)
     ap.add_argument("--steps", type=int, default=10)
     ap.add_argument("--spe", default="1e5,3e5", help="DEM steps per unit strain of part 2")
+    ap.add_argument("--cycles", type=int, default=1,
+                    help="part 2: run the variants in turn this many times (medians)")
     ap.add_argument("--out", default="runs/bench_restore")
     ap.add_argument("--json", help="write the numbers as JSON here too")
     ap.add_argument("--skip-rve", action="store_true", help="part 2 only")
@@ -329,7 +365,8 @@ def main(argv=None):
         scene = a.scene_file or str(HERE / "scenes" / "bench.toml")
         if not Path(scene).exists():
             scene = str(HERE / "scenes" / "default.toml")
-        report["scene"] = part2(scene, a.steps, [float(x) for x in a.spe.split(",")], a.out)
+        report["scene"] = part2(scene, a.steps, [float(x) for x in a.spe.split(",")], a.out,
+                                a.cycles)
     if a.json:
         Path(a.json).write_text(json.dumps(report, indent=1, default=float))
     return 0
