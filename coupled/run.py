@@ -235,7 +235,8 @@ class Run:
             self._warned_noise = True
             self.log(f"warning: solver.rtol_force = {rtol:g} is below the measured residual "
                      f"noise of the DEM map, sigma = {sigma:.3g}: Newton tails stall there; "
-                     f"steps are accepted within rtol + {self.scene.solver.noise_k:g} sigma")
+                     f"stalled tails are accepted within rtol + {self.scene.solver.noise_k:g} "
+                     f"sigma, at most {1 + self.scene.solver.noise_cap:g} rtol")
 
     def _plan_step(self):
         """Diagnostics everywhere only where fields are written; the tracked points always."""
@@ -259,6 +260,7 @@ class Run:
             "dem_solves": st.solves,
             "dem_steps": st.dem_steps,
             "newton_iterations": [r.iterations for r in recs],
+            "newton_residuals": [[float(f) for f in r.force_residuals] for r in recs],
             "trials_total": self.solver.trials_total,
             "restores": st.restores,
             "predictor": st.predictor,
@@ -314,7 +316,8 @@ def solver_options(scene: Scene) -> SolverOptions:
                          tangent_floor=sv.tangent_floor, secant=sv.secant,
                          secant_floor=sv.secant_floor,
                          noise_every=sv.noise_every if repeatable else 0,
-                         noise_k=sv.noise_k, stagnation=sv.stagnation,
+                         noise_k=sv.noise_k, noise_cap=sv.noise_cap,
+                         stagnation=sv.stagnation,
                          anderson_noise=sv.anderson_noise,
                          anderson_restart=sv.anderson_restart, noise_seed=scene.scene.seed)
 

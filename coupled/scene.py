@@ -165,11 +165,14 @@ SECTIONS: dict[str, list[Key]] = {
         Key("secant_floor", "float", _SOLVER.secant_floor, "trust a pair only when its secant is at least this "
             "fraction of eq. 9's stiffness along it (softer: the peak, softening or DEM noise; "
             "eq. 9 is kept there)", positive=True, hi=1.0),
-        Key("noise_every", "int", _SOLVER.noise_every, "estimate the DEM map's residual noise σ̂ every k steps "
-            "(2 extra RVE rounds and a re-solve at the converged increment, restore updates "
-            "only; 0: never)", lo=0, hi=100000),
+        Key("noise_every", "int", _SOLVER.noise_every, "noise-aware convergence: measure the DEM map's "
+            "residual noise σ̂ at a stalled Newton tail, at most once every k steps (2 extra RVE "
+            "rounds and a re-solve, restore updates only), and accept stalled tails within "
+            "rtol_force + noise_k·σ̂; 0: off", lo=0, hi=100000),
         Key("noise_k", "float", _SOLVER.noise_k, "accept a stagnating Newton tail once rf <= rtol_force + "
             "noise_k·σ̂ (and cut a step only above that band)", lo=0.0, hi=10.0),
+        Key("noise_cap", "float", _SOLVER.noise_cap, "the band never exceeds (1 + noise_cap)·rtol_force, "
+            "whatever σ̂ says", lo=0.0, hi=10.0),
         Key("stagnation", "int", _SOLVER.stagnation, "iterations of progress below σ̂ that make a tail "
             "stagnant", lo=1, hi=50),
         Key("anderson_noise", "bool", _SOLVER.anderson_noise, "once σ̂ is known: drop Anderson secants within "

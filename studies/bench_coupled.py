@@ -12,8 +12,9 @@ defaults):
 
   1. restore, today's solver: eq. 9 tangent, Anderson 4, extrapolated first iterate;
   2. + the secant Newton matrix alone;
-  3. + the noise-aware convergence alone (σ̂ every 10 steps, stagnation exit, noise-
-     regularized Anderson);
+  3. + the noise-aware convergence alone (σ̂ measured at stalled tails, at most once a step;
+     stagnation exit after 2 iterations without progress beyond σ̂, within rtol + 2σ̂ and at
+     most 2·rtol; noise-regularized Anderson);
   4. the new solver: 2 and 3 together;
   5. incremental updates (today's solver; RVE checkpoint every 10 commits);
   6. the serialized transport of the authors (restore, today's solver).
@@ -39,12 +40,13 @@ from studies.cli import parse_overrides, first_steps, packing_provider
 
 TODAY = {"rve.update": "restore", "parallel.transport": "resident", "solver.secant": False,
          "solver.noise_every": 0, "solver.anderson": 4, "solver.predictor": "extrapolate"}
+NOISE_AWARE = {"solver.noise_every": 1, "solver.stagnation": 2, "solver.noise_k": 2.0,
+               "solver.noise_cap": 1.0, "solver.anderson_noise": True}
 VARIANTS = [
     ("restore, today's solver", {}),
     ("restore + secant matrix", {"solver.secant": True}),
-    ("restore + noise-aware convergence", {"solver.noise_every": 10}),
-    ("restore, new solver (secant + noise-aware)", {"solver.secant": True,
-                                                    "solver.noise_every": 10}),
+    ("restore + noise-aware convergence", NOISE_AWARE),
+    ("restore, new solver (secant + noise-aware)", {"solver.secant": True, **NOISE_AWARE}),
     ("incremental, today's solver", {"rve.update": "incremental", "rve.checkpoint_every": 10}),
     ("serialized (authors), today's solver", {"parallel.transport": "serialized"}),
 ]

@@ -66,12 +66,16 @@ def test_compare_without_a_band_gives_no_verdict(band, tmp_path):
 
 def test_noise_of_a_real_rve_scene_is_positive_finite_and_below_the_tolerance(tmp_path,
                                                                               packing_cache):
-    """σ̂ measured on real 60-particle RVEs (restore updates) at every step."""
+    """σ̂ measured on real 60-particle RVEs (restore updates) at the stalled Newton tails,
+    at most once a step; a stagnation exit commits no state outside rtol + k·σ̂."""
     out = tmp_path / "run"
-    femx("run", scene(tmp_path, steps=2, strain=0.004), "--set", "solver.noise_every=1",
+    femx("run", scene(tmp_path, steps=3, strain=0.006), "--set", "solver.noise_every=1",
          "--set", "rve.update=restore", "--out", out)
     s = json.loads((out / "summary.json").read_text())
     hist = s["noise"]["history"]
-    assert [k for k, _ in hist] == [1, 2]
-    rtol = s["scheme"]["solver"]["rtol_force"]
+    assert hist and len({k for k, _ in hist}) == len(hist), hist
+    sv = s["scheme"]["solver"]
+    rtol = sv["rtol_force"]
     assert all(0 < v < rtol for _, v in hist), hist
+    band = rtol + min(sv["noise_k"] * max(v for _, v in hist), sv["noise_cap"] * rtol)
+    assert all(r[-1] <= band for r in s["newton_residuals"]), (band, s["newton_residuals"])

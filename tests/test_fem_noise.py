@@ -77,8 +77,10 @@ def test_noise_aware_newton_converges_within_the_band():
     assert s.noise_history and all(np.isfinite(v) and v > 0 for _, v in s.noise_history)
     sigma = s.noise
     assert sigma > s.opt.rtol_force / 10          # the noise really is at the tolerance
-    # the stagnation exit never commits a state outside rtol + k·σ̂
-    band = s.opt.rtol_force + s.opt.noise_k * max(v for _, v in s.noise_history)
+    # the stagnation exit never commits a state outside rtol + k·σ̂ (nor above the cap)
+    o = s.opt
+    band = o.rtol_force + min(o.noise_k * max(v for _, v in s.noise_history),
+                              o.noise_cap * o.rtol_force)
     assert all(r.force_residuals[-1] <= band for r in recs)
     assert s.stagnation_exits >= 1
 

@@ -149,15 +149,23 @@ class SolverOptions:
     # trial pairs of the current step also soften the matrix (0: only the committed pair;
     # measured on 300-particle RVEs: trial pairs, whose Δσ is mostly DEM noise, cost rounds)
     secant_trials: int = 0
-    # noise-aware convergence: every noise_every steps the residual noise σ̂ of the material
-    # map is measured at the converged increment (±noise_rel·max|∇Δu| in seeded random
-    # directions at every point; the part no tangent predicts); a tail whose rf is within
-    # rtol_force + noise_k·σ̂ and that made less progress than σ̂ for `stagnation`
-    # iterations is accepted, and a step is cut only above that band
+    # noise-aware convergence. A tail is stalled after `stagnation` iterations that improved
+    # the best rf by less than σ̂ (0.1·rtol_force until σ̂ is known). At a stalled tail within
+    # the cap and above the band of the σ̂ known (or none yet), σ̂ — the residual noise of
+    # the material map at the size of the tail's Newton corrections, which grows as the
+    # packing yields — is measured (at most once every noise_every steps): the tail's
+    # increment ± δ in seeded random directions at every point, δ = the median relative
+    # size of the tail's last corrections (within [1, 10]·noise_rel: beyond that the second
+    # difference is the map's curvature, not its noise) times max|∇Δu|; the part of the
+    # residual no tangent predicts. A stalled tail with rf <= rtol_force + noise_k·σ̂ is
+    # accepted, and a step is cut only above that band. noise_cap bounds the band at
+    # (1 + noise_cap)·rtol_force whatever σ̂ says: σ̂ grows with the corrections, and an
+    # unbounded band would let loose states make the next steps' corrections, and σ̂, larger
     noise_every: int = 0
     noise_rel: float = 1e-2
     noise_k: float = 2.0
-    stagnation: int = 3
+    noise_cap: float = 1.0
+    stagnation: int = 2            # measured: 1, 2, 3 -> 1152, 1072, 1248 rounds (docs/results.md)
     noise_seed: int = 1
     # Anderson against the noise: drop ΔF columns within σ̂ and Tikhonov-regularize with σ̂²
     # (anderson_noise), and restart the history when rf rises by more than this factor
@@ -287,7 +295,7 @@ class Solver:
         self.secant = (SecantPairs(depth=self.opt.secant_trials, floor=self.opt.secant_floor,
                                    min_rel=self.opt.secant_min_rel)
                        if self.opt.secant else None)
-        self.noise = float("nan")   # σ̂: the latest measured residual noise (relative)
+        self.noise = float("nan")   # σ̂: the pooled measured residual noise (relative)
         self.noise_history: list[tuple[int, float]] = []   # (step, σ̂)
         self.stagnation_exits = 0   # steps committed by the noise-aware stagnation rule
         self.n_qp = self.rule.n_qp
@@ -329,9 +337,11 @@ class Solver:
         return tangent if self._floor is None else tangent + self._floor
 
     def _noise_band(self) -> float:
-        """rtol_force + noise_k·σ̂ once σ̂ is known (else rtol_force)."""
+        """rtol_force + noise_k·σ̂ once σ̂ is known (else rtol_force), at most
+        (1 + noise_cap)·rtol_force."""
         o = self.opt
-        return o.rtol_force + (o.noise_k * self.noise if np.isfinite(self.noise) else 0.0)
+        extra = o.noise_k * self.noise if np.isfinite(self.noise) else 0.0
+        return o.rtol_force + min(extra, o.noise_cap * o.rtol_force)
 
     # ---- state views -------------------------------------------------------------------
     @property
@@ -419,16 +429,8 @@ class Solver:
             out = self._iterate(dw, p_end, step, substep, frac)
             exact = self._verify(out.H)          # may run a DEM round
             if exact is None:
-                if out.trial is None and out.last is not None and self._noise_due(step):
-                    # a first tail that never reached rtol: is it the material's noise?
-                    self._measure_noise(out.last, out.ref, step)
-                    if out.force_hist[-1] <= self._noise_band():
-                        self.stagnation_exits += 1
-                        return out.last
                 if out.trial is None:
                     raise NotConverged(out.force_hist, out.reason)
-                if self._noise_due(step):
-                    self._measure_noise(out.trial, out.ref, step)
                 return out.trial
             if out.trial is not None:
                 checked = self._recheck(out, exact, step)
@@ -481,12 +483,17 @@ class Solver:
         xs, fs = [], []  # Anderson history: iterates and their Newton steps (free DOFs)
         H = None
         best, stall = np.inf, 0   # the stagnation rule's progress count
+        best_trial = None
+        corrections = []          # relative size max|ΔH| / max|H| of each Newton correction
         if self.secant is not None:
             self.secant.reset_trials()
         for k in range(1, o.max_iter + 1):
             U = du.reshape(-1, 3)
             x_t = x_n + U if upd else x_n
-            H = asm.gradient(self.geom, U)
+            H_prev, H = H, asm.gradient(self.geom, U)
+            if H_prev is not None:
+                corrections.append(float(np.abs(H - H_prev).max())
+                                   / max(float(np.abs(H).max()), 1e-300))
             self._check_geometry(x_t, H)
             resp = self.model.trial(H)
             self.trials_total += 1
@@ -501,13 +508,27 @@ class Solver:
                 return _Outcome(trial, H, fh, ref=res.ref)
             if not np.isfinite(res.rf) or res.rf > o.divergence:
                 return _Outcome(None, H, fh, "diverged")
-            # noise-aware stagnation: within the band and no progress beyond σ̂ for a while
-            stall = stall + 1 if best - res.rf < self.noise else 0
-            best = min(best, res.rf)
-            if np.isfinite(self.noise) and res.rf <= self._noise_band() and (
-                    stall >= o.stagnation or k == o.max_iter):
-                self.stagnation_exits += 1
-                return _Outcome(trial, H, fh, ref=res.ref, reason="stagnation")
+            # noise-aware stagnation: no progress beyond σ̂ for a while, within the band
+            progress = self.noise if np.isfinite(self.noise) else 0.1 * o.rtol_force
+            stall = stall + 1 if best - res.rf < progress else 0
+            if res.rf < best:
+                best, best_trial = res.rf, trial
+            if o.noise_every and (stall >= o.stagnation or k == o.max_iter):
+                cap = o.rtol_force * (1.0 + o.noise_cap)
+                # σ̂ is measured where it decides: none yet, or a stalled tail above its band
+                if res.rf <= cap and self._noise_due(step) and not (
+                        np.isfinite(self.noise) and res.rf <= self._noise_band()):
+                    tail = corrections[-o.stagnation:] or [0.0]
+                    rel = min(max(o.noise_rel, float(np.median(tail))), 10.0 * o.noise_rel)
+                    self._measure_noise(trial, res.ref, step, rel)
+                if np.isfinite(self.noise) and res.rf <= self._noise_band():
+                    self.stagnation_exits += 1
+                    return _Outcome(trial, H, fh, ref=res.ref, reason="stagnation")
+                if np.isfinite(self.noise) and best <= self._noise_band():
+                    # the tail left the band it had reached (a correction the rough map did
+                    # not follow): one round re-solves its best iterate, which then commits
+                    self.stagnation_exits += 1
+                    return self._resolve(best_trial, step, p_end, fh, dh)
             if k == o.max_iter:
                 break
             if self.secant is not None:
@@ -526,13 +547,28 @@ class Solver:
             rd = float(np.linalg.norm(delta) / nu) if nu > 0 else 0.0
         return _Outcome(None, H, fh, "maximum iterations reached", ref=res.ref, last=trial)
 
-    def _noise_due(self, step: int) -> bool:
-        o = self.opt
-        return bool(o.noise_every) and (step - 1) % o.noise_every == 0 and \
-            not any(st == step for st, _ in self.noise_history)
+    def _resolve(self, tr: _Trial, step, p_end, fh, dh) -> _Outcome:
+        """Solve an earlier iterate of the attempt again, so that it is the last trial (under
+        restore updates its response is bit-identical) and may commit."""
+        resp = self.model.trial(tr.H)
+        self.trials_total += 1
+        res = self._evaluate(tr.H, resp, tr.x, p_end, step, fh, dh, dh[-1])
+        trial = _Trial(tr.du, tr.H, res.geom, tr.x, res.reaction, tr.top_uz, p_end, fh, dh)
+        return _Outcome(trial, tr.H, fh, ref=res.ref, reason="stagnation")
 
-    def _measure_noise(self, tr: _Trial, ref: float, step: int) -> None:
-        """σ̂ at the converged increment H: the residuals of H ± δ (δ = noise_rel·max|H| in
+    def _pooled_noise(self, last: int = 3) -> float:
+        """σ̂ from the last measurements, pooled as variances (one ±δ pair is a single sample
+        of the noise: measured, two consecutive steps gave 0.007 and 0.021)."""
+        v = np.array([x for _, x in self.noise_history[-last:]])
+        return float(np.sqrt(np.mean(v ** 2)))
+
+    def _noise_due(self, step: int) -> bool:
+        """No σ̂ yet, or the last one is at least noise_every steps old."""
+        o, hist = self.opt, self.noise_history
+        return bool(o.noise_every) and (not hist or step - hist[-1][0] >= o.noise_every)
+
+    def _measure_noise(self, tr: _Trial, ref: float, step: int, rel: float) -> None:
+        """σ̂ at the tail's increment H: the residuals of H ± δ (δ = rel·max|H| in
         seeded random directions at every point) and of H give the second difference
         R⁺ + R⁻ − 2R⁰, which no tangent predicts (the linear part cancels); for independent
         noise of standard deviation σ per evaluation its norm is √6 σ. Then H is solved once
@@ -542,7 +578,7 @@ class Solver:
         rng = np.random.default_rng([o.noise_seed, step])
         Z = rng.standard_normal(H.shape)
         Z /= np.abs(Z).reshape(len(Z), -1).max(axis=1)[:, None, None]
-        delta = o.noise_rel * float(np.abs(H).max()) * Z
+        delta = rel * float(np.abs(H).max()) * Z
         geom_t = tr.geom
         f_int = []
         for g in (H + delta, H - delta):
@@ -556,8 +592,8 @@ class Solver:
         f0 = asm.internal_force(geom_t, again.stress)
         second = (f_int[0] + f_int[1] - 2.0 * f0)[asm.free_dofs]
         sigma = float(np.linalg.norm(second)) / (np.sqrt(6.0) * ref) if ref > 0 else 0.0
-        self.noise = sigma
         self.noise_history.append((step, sigma))
+        self.noise = self._pooled_noise()
         # the committed reaction is that of the state that commits (the re-solve)
         tr.reaction_full = f0 - self._external(tr.x, tr.pressure)
 
@@ -640,7 +676,7 @@ class Solver:
                         for d in json.loads(str(st["records"]))]
         if "noise_history" in st and len(st["noise_history"]):
             self.noise_history = [(int(a), float(b)) for a, b in st["noise_history"]]
-            self.noise = self.noise_history[-1][1]
+            self.noise = self._pooled_noise()
         if self.secant is not None:
             self.secant.load_state(st)
 
