@@ -230,3 +230,31 @@ def test_killed_worker_or_snapshot_is_recovered_in_fork_mode(fork_reference, tmp
     if victim == "snapshot":
         assert "its snapshot process" in text
     assert_same_numbers(results(out), results(fork_reference))
+
+
+
+def test_a_killed_master_takes_its_busy_workers_with_it(tmp_path, packing_cache):
+    """SIGKILL of the master in the middle of a long RVE round (no atexit, no close): the
+    workers, busy with their DEM solves, end too instead of finishing the round as orphans."""
+    import time
+    from test_coupled_run import EXE, scene
+    sc = scene(tmp_path, steps=1)
+    p = subprocess.Popen([EXE, "run", sc, "--out", tmp_path / "run", "--set",
+                          "rve.steps_per_strain=1e8"], stdout=subprocess.PIPE, text=True)
+    try:
+        for line in p.stdout:
+            if line.startswith("RVE pool"):
+                break
+        workers = [int(x) for x in line.split("(pids ")[1].split(")")[0].split()]
+        time.sleep(3)                      # into the first round: 1e6 DEM steps a solve
+        assert all(w in _processes() for w in workers)
+    finally:
+        p.kill()
+        p.wait()
+    deadline = time.monotonic() + 10
+    alive = workers
+    while alive and time.monotonic() < deadline:
+        procs = _processes()
+        alive = [w for w in workers if w in procs and procs[w][1] != "Z"]
+        time.sleep(0.1)
+    assert not alive, f"orphaned workers {alive} still running"

@@ -19,7 +19,7 @@ import traceback
 from dataclasses import dataclass
 from typing import Any, Protocol, Sequence
 
-from .snapshot import ShardHost, SnapshotLost
+from .snapshot import ShardHost, SnapshotLost, die_with_parent, fork_available
 
 
 @dataclass(frozen=True)
@@ -113,8 +113,13 @@ class SerialBackend:
         self.call([("close", None)])
 
 
-def _process_worker(conn, worker):
+def _process_worker(conn, worker, master):
     os.environ["OMP_NUM_THREADS"] = "1"
+    if fork_available():
+        # a killed master (SIGTERM, SIGKILL) takes its workers, and so their snapshot and
+        # trial processes, with it: measured without this, an orphaned worker finished a
+        # runaway trial round for minutes on a shared machine
+        die_with_parent(master)
     host = ShardHost(worker)
     while True:
         try:
@@ -148,7 +153,8 @@ class ProcessBackend:
         os.environ["OMP_NUM_THREADS"] = "1"
         try:
             parent, child = self._ctx.Pipe()
-            p = self._ctx.Process(target=_process_worker, args=(child, w), daemon=True,
+            p = self._ctx.Process(target=_process_worker, args=(child, w, os.getpid()),
+                                  daemon=True,
                                   name=f"femxdem-worker-{w}")
             p.start()
             child.close()

@@ -90,7 +90,7 @@ def uses_fork(options) -> bool:
     return options.restore == "fork" and options.update == "restore" and fork_available()
 
 
-def _die_with_parent(expected_parent: int) -> None:
+def die_with_parent(expected_parent: int) -> None:
     """SIGKILL this process when its parent dies; exit now if it already has."""
     _prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
     if os.getppid() != expected_parent:
@@ -247,7 +247,7 @@ def serve(fd: int, relay: int, worker: int) -> None:
     """The snapshot process (started by :class:`SnapshotClient`): answer the relay on ``fd``."""
     os.environ["OMP_NUM_THREADS"] = "1"
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # Ctrl-C is the master's: it closes the pool
-    _die_with_parent(relay)
+    die_with_parent(relay)
     Snapshot(Connection(fd), relay, worker).run()
     os._exit(0)
 
@@ -306,7 +306,7 @@ class Snapshot:
         deadline = time.monotonic() + 30
         while os.getppid() == self.adopt_from and time.monotonic() < deadline:
             time.sleep(0.0005)
-        _die_with_parent(self.relay)
+        die_with_parent(self.relay)
         self.adopt_from = None
 
     def _snapshot_turn(self) -> None:
@@ -354,7 +354,7 @@ class Snapshot:
         pid = os.fork()
         if pid == 0:
             mine.close()
-            _die_with_parent(me)
+            die_with_parent(me)
             self.down, self.prime = theirs, (dict(self.applied), set(fresh), t0)
             return True
         theirs.close()
