@@ -66,6 +66,14 @@ def _eps_q_fields(run) -> dict:
 
 
 def distance(a, b) -> Distance:
+    """How far runs a and b are apart, per measure the larger of the two directions (each
+    direction measures on its own run's strains and peak): symmetric, so that a member of a
+    band is within it — measured, the one-way distance let the band's own reference fail its
+    band (mean 0.46 % against 0.43 %)."""
+    return worst([_one_way(a, b), _one_way(b, a)])
+
+
+def _one_way(a, b) -> Distance:
     ea, sa = curve(a)
     eb, sb = curve(b)
     peak = float(np.max(np.abs(sa)))

@@ -48,6 +48,11 @@ def test_a_member_passes_and_an_outlier_fails_with_exit_1(band, tmp_path):
     r = femx("compare", d / "band" / "reference", member, "--band", d / "band",
              "--out", tmp_path / "pass")
     assert r.stdout.startswith("PASS"), r.stdout
+    # every member is within its own band, the reference included (the distance is symmetric)
+    for name in ("reference", "rtol_force-3%"):
+        r = femx("compare", d / "band" / "reference", d / "band" / name, "--band", d / "band",
+                 "--out", tmp_path / f"self-{name}")
+        assert r.stdout.startswith("PASS"), r.stdout
     # another confining pressure is another experiment: far outside the band
     out = tmp_path / "outlier"
     femx("run", sc, "--set", "loading.confining=2e5", "--out", out)
