@@ -25,16 +25,22 @@ from coupled.fem.element import jacobian_quality, volume_geometry
 MESHES = {128: (4, 4, 8), 1024: (8, 8, 16), 8192: (16, 16, 32)}
 
 
-def _median(f, repeats):
+def timed_median(f, repeats, clock=time.perf_counter):
+    """(median seconds of ``repeats`` calls of f by ``clock``, the last result)."""
     ts, out = [], None
     for _ in range(repeats):
-        t = time.perf_counter()
+        t = clock()
         out = f()
-        ts.append(time.perf_counter() - t)
+        ts.append(clock() - t)
     return float(np.median(ts)), out
 
 
-def bench(n_elements: int, repeats: int, solvers: list[str]):
+def newton_system(n_elements: int):
+    """The cube of ``n_elements`` (a key of MESHES) with a linear-elastic material, its
+    Solver, the seconds the Solver took to build, and ``assemble(du, tangent=None)``:
+    everything the FEM does per Newton iteration except the material call and the solve
+    (trial geometry, ∇Δu, internal and pressure forces, K with the material's tangent or
+    the Gauss-point ``tangent`` (G,3,3,3,3) given), returning (K, f, H)."""
     spec = cube_mesh(size=(0.05, 0.05, 0.1), elements=MESHES[n_elements])
     rule = HexS2Rule()
     mat = LinearElastic(50e6, 0.3, spec.n_elements * 8, initial_stress=-1e5 * np.eye(3))
@@ -43,24 +49,34 @@ def bench(n_elements: int, repeats: int, solvers: list[str]):
                                                          predictor="tangent"), pressure=1e5)
     setup = time.perf_counter() - t
     asm = s.asm
-    rng = np.random.default_rng(0)
-    du = 1e-6 * rng.standard_normal((spec.n_nodes, 3))
 
-    def assemble():
+    def assemble(du, tangent=None):
         x = s.x + du
         jacobian_quality(x[spec.conn], rule)
         g = volume_geometry(x[spec.conn], rule)
         H = asm.gradient(s.geom, du)
         f = asm.pressure_force(x, 1e5) - asm.internal_force(g, mat.stress)
-        K, _ = asm.stiffness(g, mat.tangent, x, 1e5)
+        K, _ = asm.stiffness(g, mat.tangent if tangent is None else tangent, x, 1e5)
         return K, f, H
 
-    t_asm, (K, f, _) = _median(assemble, repeats)
+    return spec, s, setup, assemble
+
+
+def bench(n_elements: int, repeats: int, solvers: list[str]):
+    spec, s, setup, assemble_at = newton_system(n_elements)
+    asm = s.asm
+    rng = np.random.default_rng(0)
+    du = 1e-6 * rng.standard_normal((spec.n_nodes, 3))
+
+    def assemble():
+        return assemble_at(du)
+
+    t_asm, (K, f, _) = timed_median(assemble, repeats)
     rhs = f[asm.free_dofs] + 1e-3 * rng.standard_normal(asm.n_free)
     res = {}
     for name in solvers:
         s.opt.linear_solver = name
-        res[name] = _median(lambda: s._solve(K, rhs), repeats)[0]
+        res[name] = timed_median(lambda: s._solve(K, rhs), repeats)[0]
     return dict(elements=spec.n_elements, gauss=spec.n_elements * 8, dofs=spec.n_dofs,
                 free=asm.n_free, nnz=asm.nnz, setup=setup, assembly=t_asm, solve=res)
 
