@@ -94,3 +94,23 @@ def test_bad_kind_and_singular_matrix_are_refused(system):
     K[0, :] = 0.0
     with pytest.raises(LinearSolveFailed):
         solve_linear(K.tocsr(), rhs, "splu")
+
+
+def test_the_newton_solver_gives_the_same_answers_with_lu_reuse():
+    """A nonlinear (pressure-dependent) material to 2 % CTC: the same Newton iterations and
+    the same displacements within round-off with reused factors as with fresh SuperLU."""
+    kind = "lu-reuse"
+    from coupled.fem import Increment, PressureDependentElastic
+    spec = cube_mesh(size=(0.05, 0.05, 0.1), elements=(2, 2, 3))
+    runs = {}
+    for k in ("splu", kind):
+        mat = PressureDependentElastic(spec.n_elements * 8, initial_stress=-1e5 * np.eye(3))
+        s = Solver(spec, mat, platen_bc(spec),
+                   SolverOptions(rtol_force=1e-9, rtol_disp=1e-9, criterion="force",
+                                 anderson=0, predictor="tangent", linear_solver=k),
+                   pressure=1e5)
+        recs = list(s.run_loading([Increment(-0.005 * spec.height, 1e5)] * 4))
+        runs[k] = ([r.iterations for r in recs], s.u.copy())
+    assert runs[kind][0] == runs["splu"][0]
+    np.testing.assert_allclose(runs[kind][1], runs["splu"][1], rtol=0, atol=1e-12)
+    assert s._linear.krylov_calls > 0      # later iterations reused the first factors

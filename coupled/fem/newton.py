@@ -30,12 +30,12 @@ from dataclasses import asdict, dataclass, field
 from typing import Callable, Iterable, Iterator
 
 import numpy as np
-import scipy.sparse.linalg as sla
 
 from ..observers import CommitEvent, Observer, Observers, TrialEvent
 from .assembly import Assembler
 from .boundary import BoundaryConditions
 from .element import HexS2Rule, jacobian_quality, volume_geometry
+from .linear import KINDS as LINEAR_KINDS, LinearSolveFailed, Reuse, solve_linear
 from .mesh import Specimen
 from .secant import SecantPairs
 
@@ -124,8 +124,15 @@ class SolverOptions:
     pressure_stiffness: bool = True   # follower-load stiffness in the Newton matrix
     min_jacobian_ratio: float = 0.02  # per element min/max det J at Gauss points
     divergence: float = 1e6       # stop an attempt when the relative residual exceeds this
-    linear_solver: str = "auto"   # auto | splu (direct) | bicgstab | cg (Jacobi-preconditioned)
-    direct_max_dofs: int = 20000  # auto: splu up to this many free DOFs, bicgstab above
+    # auto | splu (direct) | bicgstab | cg (Jacobi-preconditioned) | lu-reuse | amg
+    # (coupled/fem/linear.py). auto: splu up to splu_max_dofs free DOFs; lu-reuse up to
+    # direct_max_dofs (the attempt's first factorization preconditions GMRES at its later
+    # iterations: measured at the paper's 1024 elements 1.9 s per factorization, 0.22 s per
+    # later solve, against 1.9 s per SuperLU and 0.9 s per Jacobi-BiCGSTAB solve —
+    # docs/results_projection.md); bicgstab above
+    linear_solver: str = "auto"
+    splu_max_dofs: int = 5000
+    direct_max_dofs: int = 20000
     iterative_rtol: float = 1e-10
     # Anderson acceleration of the Newton steps (depth m; 0 = plain Newton). The RVE tangent
     # (eq. 9) is the contacts' elastic stiffness, far stiffer than a yielding packing, so plain
@@ -178,8 +185,8 @@ class SolverOptions:
             raise ValueError("criterion must be force|disp|both|either")
         if self.predictor not in ("tangent", "extrapolate"):
             raise ValueError("predictor must be tangent|extrapolate")
-        if self.linear_solver not in ("auto", "splu", "bicgstab", "cg"):
-            raise ValueError("linear_solver must be auto|splu|bicgstab|cg")
+        if self.linear_solver not in ("auto", *LINEAR_KINDS):
+            raise ValueError(f"linear_solver must be auto|{'|'.join(LINEAR_KINDS)}")
         if not 0.0 <= self.tangent_floor <= 1.0:
             raise ValueError(f"tangent_floor must be in [0, 1], got {self.tangent_floor!r}")
 
@@ -305,6 +312,9 @@ class Solver:
                              f"Gauss points ({specimen.n_elements} elements x {self.n_qp})")
         self.asm = Assembler(specimen.conn, specimen.n_nodes, self.rule, bc.dirichlet_dofs,
                              bc.pressure_facets)
+        # what a linear solve may reuse within one Newton attempt (coupled/fem/linear.py);
+        # reset at every attempt, so that a resumed run solves exactly as an uninterrupted one
+        self._linear = Reuse(coordinates=specimen.nodes, free_dofs=self.asm.free_dofs)
         self.x0 = specimen.nodes.copy()
         self.u = np.zeros_like(self.x0)                 # committed total displacement
         self.geom0 = volume_geometry(self.x0[specimen.conn], self.rule)
@@ -368,21 +378,13 @@ class Solver:
         o = self.opt
         kind = o.linear_solver
         if kind == "auto":
-            kind = "splu" if K.shape[0] <= o.direct_max_dofs else "bicgstab"
+            n = K.shape[0]
+            kind = ("splu" if n <= o.splu_max_dofs else
+                    "lu-reuse" if n <= o.direct_max_dofs else "bicgstab")
         try:
-            if kind == "splu":
-                sol = sla.splu(K.tocsc(), permc_spec="COLAMD").solve(rhs)
-            else:
-                d = K.diagonal()
-                M = sla.LinearOperator(K.shape, matvec=lambda v: v / d)
-                sol, info = getattr(sla, kind)(K, rhs, rtol=o.iterative_rtol, atol=0.0, M=M,
-                                               maxiter=20 * K.shape[0])
-                if info != 0:
-                    raise LinearSolverError(f"{kind} did not converge (info={info})")
-        except RuntimeError as err:
-            if isinstance(err, FEMError):
-                raise
-            raise LinearSolverError(f"tangent system could not be solved: {err}") from err
+            sol = solve_linear(K, rhs, kind, o.iterative_rtol, reuse=self._linear)
+        except LinearSolveFailed as err:
+            raise LinearSolverError(str(err)) from err
         if not np.all(np.isfinite(sol)):
             raise LinearSolverError("tangent system gave a non-finite solution (singular?)")
         nb = np.linalg.norm(rhs)
@@ -462,6 +464,7 @@ class Solver:
     def _iterate(self, dw: float, p_end: float, step: int, substep: int, frac: float) -> _Outcome:
         """One Newton attempt: the trial that converged, or None with the reason."""
         o, asm, t0 = self.opt, self.asm, time.perf_counter()
+        self._linear.reset()
         upd = o.updated_geometry
         x_n = self.x if upd else self.x0
         D = self.bc.dirichlet_dofs
