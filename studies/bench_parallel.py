@@ -123,7 +123,8 @@ def balance(folder) -> dict:
     out = {"rounds": int(rnd[-1] + 1), "workers": int(workers.size)}
     for key in ("dem_steps", "seconds"):
         out[f"{key}_balance"] = _balance(rnd, np.searchsorted(workers, worker), rec[key])
-    # the same solves in k contiguous blocks of Gauss points (the pool's sharding), as if
+    # the same solves in k contiguous blocks of Gauss points (the pool's sharding until it
+    # dealt points in turn), as if
     # there were k workers: how balance goes as the blocks shrink
     gp = rec["gauss_point"]
     n = int(gp.max()) + 1
@@ -225,7 +226,7 @@ def print_report(res: dict) -> None:
           f"(mean {d['mean']:.0f}, CV {100 * d['cv']:.1f} %); solves per Gauss point and step "
           f"{'DIFFER' if b['solves_per_point_differ'] else 'equal for every point'}")
     print("\nthe same solves on k workers, DEM-steps balance (mean worker / busiest worker):\n")
-    print("| k | points per worker | contiguous blocks (the pool's sharding) | dealt out in turn |")
+    print("| k | points per worker | contiguous blocks | dealt out in turn (the pool's sharding) |")
     print("|---|---|---|---|")
     for k, v in b["dem_steps_balance_if"].items():
         print(f"| {k} | {b['points'] / int(k):.1f} | {100 * v:.1f} % | "

@@ -1,7 +1,11 @@
 """The master side of the pool: :class:`RVEPool`, the DEM constitutive response of all Gauss
 points (a :class:`~coupled.constitutive.Material`).
 
-Gauss points are sharded over workers in contiguous blocks; a Newton round sends each
+Gauss points are dealt to workers in turn (point g to worker g mod k): the 8 points of an
+element, and the elements of a shear band, whose RVEs take the most DEM steps, spread over
+all workers (measured, docs/results_projection.md: 99.9 / 99.1 / 94.2 % balance at 12 / 6 / 3
+points per worker on the default scene, against 97.9 / 72.7 / 63.6 % for contiguous blocks).
+A Newton round sends each
 worker only its points' displacement-gradient increments and gets back one
 :class:`~coupled.constitutive.TrialResult` per point (and, at commit, the diagnostics asked
 for). Rounds go through a :class:`Dispatcher` (timing, the journal a restarted worker
@@ -212,8 +216,7 @@ class RVEPool(Material):
         self.options, self.backend = options, backend
         self.timing = Timing()
         n, w = len(gps), backend.n_workers
-        bounds = np.linspace(0, n, w + 1).round().astype(int)
-        self.shards = [np.arange(bounds[i], bounds[i + 1]) for i in range(w)]
+        self.shards = [np.arange(i, n, w) for i in range(w)]
         dispatch = Dispatcher(backend, self.shards, self.timing)
         kind = ResidentTransport if transport == "resident" else SerializedTransport
         self.transport = kind(dispatch, assignments, options)
