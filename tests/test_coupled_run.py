@@ -48,6 +48,11 @@ def scene(tmp_path, name="scene.toml", test="ctc", strain=0.006, steps=3, backen
     return p
 
 
+def worker_pids(line: str) -> list[int]:
+    """The worker pids a run prints on its "RVE pool: … (pids P0 P1 …)" line."""
+    return [int(x) for x in line.split("(pids ")[1].split(")")[0].split()]
+
+
 def femxdem(*args, mpi_ranks=0, timeout=900):
     cmd = [EXE, *map(str, args)]
     if mpi_ranks:
@@ -218,7 +223,7 @@ def test_killed_worker_is_restarted_and_nothing_is_lost(reference, tmp_path):
     for line in p.stdout:
         lines.append(line)
         if line.startswith("RVE pool:"):
-            victim = int(line.split("(pids ")[1].split(")")[0].split()[1])
+            victim = worker_pids(line)[1]
         if line.startswith("step    1/3") and victim:
             os.kill(victim, signal.SIGKILL)
             victim = 0

@@ -8,6 +8,7 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
+import time
 
 import numpy as np
 import pytest
@@ -164,7 +165,8 @@ def test_checkpoint_restores_differ_from_fork_by_round_off_only(dense100):
 
 # ---------------------------------------------------------------------------- whole runs
 
-from test_coupled_run import EXE, assert_same_numbers, femxdem, results, scene  # noqa: E402
+from test_coupled_run import (EXE, assert_same_numbers, femxdem, results, scene,  # noqa: E402
+                              worker_pids)
 
 
 @pytest.fixture(scope="module")
@@ -216,7 +218,7 @@ def test_killed_worker_or_snapshot_is_recovered_in_fork_mode(fork_reference, tmp
     for line in p.stdout:
         lines.append(line)
         if line.startswith("RVE pool:"):
-            relay = int(line.split("(pids ")[1].split(")")[0].split()[1])
+            relay = worker_pids(line)[1]
         if line.startswith("step    1/3") and relay:
             targets = [relay] if victim == "worker" else _children(relay)
             assert targets, "no snapshot process under the worker"
@@ -236,8 +238,6 @@ def test_killed_worker_or_snapshot_is_recovered_in_fork_mode(fork_reference, tmp
 def test_a_killed_master_takes_its_busy_workers_with_it(tmp_path, packing_cache):
     """SIGKILL of the master in the middle of a long RVE round (no atexit, no close): the
     workers, busy with their DEM solves, end too instead of finishing the round as orphans."""
-    import time
-    from test_coupled_run import EXE, scene
     sc = scene(tmp_path, steps=1)
     p = subprocess.Popen([EXE, "run", sc, "--out", tmp_path / "run", "--set",
                           "rve.steps_per_strain=1e8"], stdout=subprocess.PIPE, text=True)
@@ -245,7 +245,7 @@ def test_a_killed_master_takes_its_busy_workers_with_it(tmp_path, packing_cache)
         for line in p.stdout:
             if line.startswith("RVE pool"):
                 break
-        workers = [int(x) for x in line.split("(pids ")[1].split(")")[0].split()]
+        workers = worker_pids(line)
         time.sleep(3)                      # into the first round: 1e6 DEM steps a solve
         assert all(w in _processes() for w in workers)
     finally:

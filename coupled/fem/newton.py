@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Callable, Iterable, Iterator
 
 import numpy as np
@@ -268,7 +268,6 @@ class _Outcome:
     force_hist: list
     reason: str = ""        # why it failed, or "stagnation" for a noise-band exit
     ref: float = 0.0        # the force scale of the last trial's residual
-    last: _Trial | None = None   # the last trial evaluated (converged or not)
 
 
 # ---- solver ----------------------------------------------------------------------------
@@ -346,12 +345,12 @@ class Solver:
             tangent = self.secant.matrix(tangent)
         return tangent if self._floor is None else tangent + self._floor
 
-    def _noise_band(self) -> float:
-        """rtol_force + noise_k·σ̂ once σ̂ is known (else rtol_force), at most
-        (1 + noise_cap)·rtol_force."""
+    def _within_noise_band(self, rf: float) -> bool:
+        """σ̂ is known and rf <= rtol_force + noise_k·σ̂ (the band, at most
+        (1 + noise_cap)·rtol_force)."""
         o = self.opt
-        extra = o.noise_k * self.noise if np.isfinite(self.noise) else 0.0
-        return o.rtol_force + min(extra, o.noise_cap * o.rtol_force)
+        return bool(np.isfinite(self.noise)) and \
+            rf <= o.rtol_force + min(o.noise_k * self.noise, o.noise_cap * o.rtol_force)
 
     # ---- state views -------------------------------------------------------------------
     @property
@@ -519,15 +518,14 @@ class Solver:
             if o.noise_every and (stall >= o.stagnation or k == o.max_iter):
                 cap = o.rtol_force * (1.0 + o.noise_cap)
                 # σ̂ is measured where it decides: none yet, or a stalled tail above its band
-                if res.rf <= cap and self._noise_due(step) and not (
-                        np.isfinite(self.noise) and res.rf <= self._noise_band()):
+                if res.rf <= cap and self._noise_due(step) and not self._within_noise_band(res.rf):
                     tail = corrections[-o.stagnation:] or [0.0]
                     rel = min(max(o.noise_rel, float(np.median(tail))), 10.0 * o.noise_rel)
                     self._measure_noise(trial, res.ref, step, rel)
-                if np.isfinite(self.noise) and res.rf <= self._noise_band():
+                if self._within_noise_band(res.rf):
                     self.stagnation_exits += 1
                     return _Outcome(trial, H, fh, ref=res.ref, reason="stagnation")
-                if np.isfinite(self.noise) and best <= self._noise_band():
+                if self._within_noise_band(best):
                     # the tail left the band it had reached (a correction the rough map did
                     # not follow): one round re-solves its best iterate, which then commits
                     self.stagnation_exits += 1
@@ -548,7 +546,7 @@ class Solver:
             du[asm.free_dofs] += delta
             nu = np.linalg.norm(du)
             rd = float(np.linalg.norm(delta) / nu) if nu > 0 else 0.0
-        return _Outcome(None, H, fh, "maximum iterations reached", ref=res.ref, last=trial)
+        return _Outcome(None, H, fh, "maximum iterations reached", ref=res.ref)
 
     def _resolve(self, tr: _Trial, step, p_end, fh, dh) -> _Outcome:
         """Solve an earlier iterate of the attempt again, so that it is the last trial (under
@@ -556,8 +554,8 @@ class Solver:
         resp = self.model.trial(tr.H)
         self.trials_total += 1
         res = self._evaluate(tr.H, resp, tr.x, p_end, step, fh, dh, dh[-1])
-        trial = _Trial(tr.du, tr.H, res.geom, tr.x, res.reaction, tr.top_uz, p_end, fh, dh)
-        return _Outcome(trial, tr.H, fh, ref=res.ref, reason="stagnation")
+        return _Outcome(replace(tr, geom=res.geom, reaction_full=res.reaction), tr.H, fh,
+                        ref=res.ref, reason="stagnation")
 
     def _pooled_noise(self, last: int = 3) -> float:
         """σ̂ from the last measurements, pooled as variances (one ±δ pair is a single sample
@@ -610,8 +608,7 @@ class Solver:
                              rd, ref=out.ref)
         if not self._converged(res.rf, rd, res.r_abs):
             return None
-        return _Trial(tr.du, tr.H, res.geom, tr.x, res.reaction, tr.top_uz, tr.pressure,
-                      tr.force_hist, tr.disp_hist)
+        return replace(tr, geom=res.geom, reaction_full=res.reaction)
 
     def _observe_trial(self, step, H, resp) -> None:
         if self._step_xyz is None:
