@@ -1,8 +1,7 @@
 """The constitutive interface between the FEM and whatever answers at its Gauss points.
 
-The FEM (``coupled.fem``) sees only this interface; the DEM RVE pool (``coupled.pool``), the
-analytic materials of ``coupled.fem.materials`` and the warm-start wrapper
-(``coupled.warm_start``) implement it.
+The FEM (``coupled.fem``) sees only this interface; the DEM RVE pool (``coupled.pool``) and
+the analytic materials of ``coupled.fem.materials`` implement it.
 
 Semantics (one load step, Guo & Zhao 2016 section 2, Fig. 1):
 
@@ -15,10 +14,7 @@ Semantics (one load step, Guo & Zhao 2016 section 2, Fig. 1):
 * ``commit()`` makes the last trial the committed state (after Newton converged).
 
 :class:`Material` adds the optional parts a run uses, each with a no-op default, so that
-the run loop never probes its material: ``verify`` (a model whose trials are approximate,
-the surrogate warm start, re-solves the converged increment exactly: it may run a DEM round
-and returns that response, or None when the last trial already was exact),
-``plan_diagnostics``, ``save_states`` / ``reload_states`` (restart checkpoints), ``stats``
+the run loop never probes its material: ``plan_diagnostics``, ``save_states`` / ``reload_states`` (restart checkpoints), ``stats``
 and ``close``.
 """
 from __future__ import annotations
@@ -129,10 +125,6 @@ class Material:
     def diagnostics(self) -> dict:
         """Microstructure of the committed state by name, (n, ...) arrays (none here)."""
         return {}
-
-    def verify(self, grad_du: np.ndarray) -> Response | None:
-        """The exact response at a converged increment, or None: the last trial was exact."""
-        return None
 
     def plan_diagnostics(self, points: np.ndarray | None) -> None:
         """Which points the next commit diagnoses (None: all)."""

@@ -100,10 +100,9 @@ class Run:
         self.resume = resume
         self.t_start = time.perf_counter()
         self._warned_noise = False
-        if predictor is not None and (scene.material.kind != "dem"
-                                      or scene.parallel.transport != "resident"):
-            raise ValueError("a surrogate warm start needs material.kind = 'dem' and "
-                             "parallel.transport = 'resident'")
+        if predictor is not None and scene.material.kind != "dem":
+            raise ValueError("a warm start (--surrogate) needs material.kind = 'dem': it is "
+                             "a Newton matrix learned from RVE solves")
         # refuses another scene on resume, an existing run unless overwrite, an unwritable
         # folder; writes scene.toml and run.json for a new run only (coupled/run_folder.py)
         self.folder = RunFolder.prepare(self.out, scene, resume=resume, overwrite=overwrite)
@@ -114,9 +113,8 @@ class Run:
         self.state0 = self._load_checkpoint() if resume else None
         self.model, self.rve_ids = self._build_material(provide_packing)
         if predictor is not None:
-            from .warm_start import WarmStartPool
-            self.model = WarmStartPool(self.model, predictor)
-            log("warm start: Newton iterates on the predictor, the DEM verifies every commit")
+            log(f"warm start: the Newton matrix from {predictor!r} where it is trusted; the "
+                "DEM evaluates every iterate and produces every committed state")
         self.solve_log = None
         if scene.outputs.log and scene.material.kind == "dem":
             self.solve_log = SolveLog(
@@ -124,7 +122,8 @@ class Run:
                 diagnostics=scene.diagnostics, attrs={"scene": scene.to_toml()},
                 truncate_to=int(self.state0["log_rows"]) if resume else None)
         self.solver = Solver(self.spec, self.model, self.bc, solver_options(scene),
-                             pressure=scene.loading.confining, observers=[self.solve_log])
+                             pressure=scene.loading.confining, observers=[self.solve_log],
+                             newton_matrix=predictor)
         self.outputs = RunOutputs(scene, self.spec, self.out)
         if resume:
             self.solver.load_state(self.state0)
@@ -263,7 +262,11 @@ class Run:
             "newton_residuals": [[float(f) for f in r.force_residuals] for r in recs],
             "trials_total": self.solver.trials_total,
             "restores": st.restores,
-            "predictor": st.predictor,
+            "predictor": None if self.solver.newton_matrix is None else {
+                "model": getattr(self.solver.newton_matrix, "path", None),
+                "learned_points": sum(a for _, a, _ in self.solver.matrix_history),
+                "fallback_points": sum(b for _, _, b in self.solver.matrix_history),
+                "per_step": self.solver.matrix_history},
             "time_breakdown": {
                 "dem": st.worker_wall, "dem_stepping": st.dem_wall,
                 "fem": fem, "transport": st.transport, "logging": log_s,

@@ -85,14 +85,14 @@ def main(argv=None):
             print(f"== {k}. {name}", flush=True)
             run_scene(load_scene(a.scene, {**common, **over}), folder, provide, overwrite=True,
                       log=lambda m: print("  " + m, flush=True) if m.startswith("step") else None)
-        rows.append(_row(k, name, folder, band))
+        rows.append(row(k, name, folder, band))
     _print(rows, band, a, base)
     if a.json:
         Path(a.json).write_text(json.dumps(rows, indent=1))
     return 0
 
 
-def _row(k, name, folder, band: Band) -> dict:
+def row(k, name, folder, band: Band) -> dict:
     s = json.loads((folder / "summary.json").read_text())
     c = run_cost(folder)
     from studies.band import median

@@ -1,48 +1,159 @@
-"""Benchmark of the surrogate warm start (issue 6): the pure coupled run and the warm-started
-one of the same scene, side by side in one process, then ``femxdem compare`` on the pair.
+"""Benchmark of the warm start (a learned Newton matrix): today's pure restore solver, the
+improved non-ML solver and the warm start side by side on one scene, judged with the band.
 
-    .venv/bin/python studies/bench_surrogate.py --model runs/model.pt [--steps 0]
-        [--scene studies/scenes/bench.toml] [--out runs/bench_surrogate]
+    .venv/bin/python studies/bench_surrogate.py --model MODEL.pt
+        [--scene studies/scenes/bench.toml] [--steps 10] [--out runs/bench_surrogate]
+        [--set section.key=value ...]
 
-The model must come from ``femxdem dataset`` + ``femxdem train`` (not from this scene's own
-log). Prints the comparison's verdict line; the report is ``OUT/compare/report.md``.
+The model must be trained on data that does not come from these runs (e.g. restore logs of
+another packing seed: docs/surrogate.md). The band (studies/band.py) is that of
+studies/bench_coupled.py, and so are the folders of the first two variants: give both
+scripts the same ``--out`` and the runs are shared (a finished run is kept: the study
+resumes). The warm start's folder is named after the model's data hash, so another model
+runs anew.
+
+  1. pure restore, today's solver (eq. 9 matrix, Anderson 4, extrapolated first iterate);
+  2. the improved non-ML solver (noise-aware convergence, studies/bench_coupled.py variant 3);
+  3. the warm start: 2 with the learned Newton matrix wherever the model is trusted.
+
+Printed: rounds per load step, cut steps, DEM steps, worker seconds, wall per load step,
+the ratios to 1 and 2, the learned matrix's use (Gauss-point iterations shaped by it, and
+fall-backs), the band verdict, and the issue's targets. ``rounds_per_step.png``: the
+rounds each committed (sub)step took, for the three.
 """
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from coupled.run import run_scene
 from coupled.scene import load_scene
-from rve_sampling.packing import packing_provider
-from studies.bench_coupled import first_steps
-from studies.compare import compare
+from data_schema import read_records
+from studies.band import make_band
+from studies.bench_coupled import NOISE_AWARE, TODAY, row, slug
+from studies.cli import first_steps, packing_provider, parse_overrides
+
+TARGETS = {"rounds vs 1": 0.5, "DEM steps vs 1": 0.5, "rounds vs 2": 0.8,
+           "DEM steps vs 2": 0.8, "wall vs 1": 0.55}
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--model", required=True, help="MODEL.pt from femxdem train")
     ap.add_argument("--scene", default=str(Path(__file__).parent / "scenes" / "bench.toml"))
-    ap.add_argument("--steps", type=int, default=0, help="first load steps only (0: all)")
+    ap.add_argument("--steps", type=int, default=10, help="load steps to run (0: all)")
     ap.add_argument("--out", default="runs/bench_surrogate")
+    ap.add_argument("--set", action="append", default=[], metavar="section.key=value",
+                    help="scene overrides for every run (e.g. loading.test=pbc)")
+    ap.add_argument("--json", help="write the table as JSON here too")
     a = ap.parse_args(argv)
     from data_schema import SCHEMA_VERSION
-    from surrogate import Predictor
-    predictor = Predictor.load(a.model)
+    from surrogate import MatrixPredictor
+    predictor = MatrixPredictor.load(a.model)
     predictor.check_schema(SCHEMA_VERSION)   # refused before any DEM runs
-    sc = load_scene(a.scene, first_steps(load_scene(a.scene), a.steps))
     out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    extra = parse_overrides(a.set)
+    base = load_scene(a.scene, extra)
+    common = {**extra, **first_steps(base, a.steps), **TODAY}
+    say = lambda m: print("  " + m, flush=True)  # noqa: E731
+    print(f"== band: {a.scene}, first {common['loading.steps']} steps", flush=True)
+    band = make_band(a.scene, out / "band", common, log=say)
     provide = packing_provider(log=lambda m: None)
-    for name, pred in (("pure", None), ("surrogate", predictor)):
-        print(f"== {name} run of {sc.scene.name}: {sc.loading.steps} steps", flush=True)
-        s = run_scene(sc, out / name, provide, predictor=pred, overwrite=True,
-                      log=lambda m: print("  " + m, flush=True) if m.startswith("run ") or
-                      m.startswith(sc.scene.name) else None)
-        print(f"   {s['wall_seconds']:.0f} s, {s['dem_solves']} DEM solves", flush=True)
-    r = compare(out / "pure", out / "surrogate", out / "compare", overwrite=True)
-    print(r["verdict"])
+    variants = [
+        (1, "pure restore, today's solver", Path(band.members["reference"]), {}, None),
+        (2, "improved non-ML solver (noise-aware)",
+         out / slug("restore + noise-aware convergence"), NOISE_AWARE, None),
+        (3, "warm start: learned Newton matrix (+ noise-aware)",
+         out / f"warm-start-{predictor.data_hash[:8]}", NOISE_AWARE, predictor),
+    ]
+    rows = []
+    for k, name, folder, over, pred in variants:
+        if not (folder / "summary.json").exists():
+            print(f"== {k}. {name}", flush=True)
+            run_scene(load_scene(a.scene, {**common, **over}), folder, provide, overwrite=True,
+                      predictor=pred, log=lambda m: say(m) if m.startswith("step") else None)
+        r = row(k, name, folder, band)
+        r["worker_seconds"] = json.loads((folder / "summary.json").read_text())[
+            "time_breakdown"]["dem"]
+        r["predictor"] = json.loads((folder / "summary.json").read_text()).get("predictor")
+        rows.append(r)
+    _print(rows, band, a, base, predictor)
+    plot_rounds(rows, out / "rounds_per_step.png")
+    print(f"\nwrote {out / 'rounds_per_step.png'}")
+    if a.json:
+        Path(a.json).write_text(json.dumps(rows, indent=1))
     return 0
+
+
+def rounds_per_substep(folder) -> np.ndarray:
+    """RVE rounds of every committed (sub)step (failed attempts and noise probes included),
+    from the solve log: the number of distinct trials logged for it."""
+    r = read_records(Path(folder) / "rve_log.h5", ["step", "iteration", "committed"])
+    trials = ~np.asarray(r["committed"], bool)
+    steps, it = np.asarray(r["step"])[trials], np.asarray(r["iteration"])[trials]
+    return np.array([len(np.unique(it[steps == s])) for s in np.unique(steps)])
+
+
+def _print(rows, band, a, base, predictor) -> None:
+    r1, r2 = rows[0], rows[1]
+    print("\n| variant | rounds / step | cut steps | DEM steps | rounds vs 1 / vs 2 | DEM steps vs 1 "
+          "/ vs 2 | worker s | s / load step (vs 1) | learned matrix: points shaped / "
+          "fall-backs | max / mean |Δσ_a| / peak, ε_q | band |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        p = r["predictor"]
+        use = "–" if not p else f"{p['learned_points']} / {p['fallback_points']}"
+        eq = "–" if r["eps_q"] is None else f"{100 * r['eps_q']:.2f} %"
+        print(f"| {r['k']}. {r['variant']} | {r['rounds_per_step']:.1f} | {r['cut_steps']} | "
+              f"{r['dem_steps']} | {r['rounds'] / r1['rounds']:.2f} / {r['rounds'] / r2['rounds']:.2f} | "
+              f"{r['dem_steps'] / r1['dem_steps']:.2f} / {r['dem_steps'] / r2['dem_steps']:.2f} | "
+              f"{r['worker_seconds']:.0f} | {r['seconds_per_step']:.1f} "
+              f"({r['seconds_per_step'] / r1['seconds_per_step']:.2f}) | {use} | "
+              f"{100 * r['max_of_peak']:.2f} / {100 * r['mean_of_peak']:.2f} % / {eq} | "
+              f"{'PASS' if r['within_band'] else 'FAIL'} |")
+    b = band.band
+    print(f"\nband (worst of {len(band.pairs)} pairs of reference runs: "
+          f"{', '.join(band.members)}): max {100 * b.max_of_peak:.2f} %, mean "
+          f"{100 * b.mean_of_peak:.2f} % of the peak"
+          + ("" if b.eps_q is None else f", ε_q {100 * b.eps_q:.2f} %"))
+    w = rows[2]
+    got = {"rounds vs 1": w["rounds"] / r1["rounds"], "DEM steps vs 1": w["dem_steps"] / r1["dem_steps"],
+           "rounds vs 2": w["rounds"] / r2["rounds"], "DEM steps vs 2": w["dem_steps"] / r2["dem_steps"],
+           "wall vs 1": w["seconds_per_step"] / r1["seconds_per_step"]}
+    print("targets of the warm start: " + ", ".join(
+        f"{k} {v:.2f} (<= {TARGETS[k]}: {'met' if v <= TARGETS[k] else 'NOT met'})"
+        for k, v in got.items()) + f", band {'PASS' if w['within_band'] else 'FAIL'}")
+    print(f"model {predictor!r}; validation: {json.dumps(_short(predictor.validation))}")
+    print(f"scene {a.scene} {' '.join(a.set)}, first {a.steps} load steps, "
+          f"{base.specimen.elements} elements, {base.rve.particles}-particle RVEs")
+
+
+def _short(v: dict) -> dict:
+    return {k: round(x, 3) if isinstance(x, float) else x for k, x in v.items()}
+
+
+def plot_rounds(rows, path) -> None:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    fig = Figure(figsize=(7, 4), dpi=110)
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    for i, r in enumerate(rows):
+        n = rounds_per_substep(r["folder"])
+        ax.plot(np.arange(1, len(n) + 1) + (i - 1) * 0.08, n, "o-", label=
+                f"{r['variant']} ({int(n.sum())} rounds)")
+    ax.set_xlabel("committed (sub)step")
+    ax.set_ylabel("RVE rounds (failed attempts, noise probes included)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
 
 
 if __name__ == "__main__":

@@ -122,8 +122,8 @@ def _cmd_run(args) -> int:
 
 def _load_predictor(path):
     from data_schema import SCHEMA_VERSION
-    from surrogate import Predictor
-    predictor = Predictor.load(path)
+    from surrogate import MatrixPredictor
+    predictor = MatrixPredictor.load(path)
     predictor.check_schema(SCHEMA_VERSION)
     return predictor
 

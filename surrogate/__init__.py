@@ -1,19 +1,19 @@
-"""femxdem surrogate: the optional torch warm-start predictor of the RVE response.
+"""femxdem surrogate: the optional torch warm start — a learned Newton matrix.
 
-An ensemble of small MLPs maps an RVE's committed state (stress, eq. 9 tangent) and a
-displacement-gradient increment to the stress and tangent after it, with a guard that says
-when not to trust it. The DEM verifies every committed step; the predictor only warm-starts
-Newton. Reference: docs/surrogate.md.
+An ensemble of small MLPs maps a Gauss point's Newton iterate (trial stress, eq. 9 tangent,
+increment from the start-of-step state) to a positive-definite softening of the eq. 9
+tangent that approximates the finite-increment secant of the DEM map, trained on secant
+pairs of restore trials. Newton uses it as its matrix; the DEM evaluates every iterate and
+produces every committed state. Reference: docs/surrogate.md.
 
-    from surrogate import Predictor, train
-    report = train(["dataset.h5"], "model.pt")             # femxdem train dataset.h5 --out model.pt
-    pred = Predictor.load("model.pt")
-    stress, tangent, trusted = pred.predict(stress_before, tangent_before, grad_du)
+    from surrogate import MatrixPredictor, train
+    report = train(["rve_log.h5"], "model.pt")        # femxdem train rve_log.h5 --out model.pt
+    pred = MatrixPredictor.load("model.pt")
+    D_N, trusted = pred.matrix(stress, tangent, grad_du)
 """
-from .data import TrainingData, check_file, load_training_data, split_by_group
-from .metrics import assess, errors, evaluate
-from .predictor import Prediction, Predictor
+from .data import SecantPairs, check_file, load_pairs, split_by_group
+from .predictor import MatrixPredictor
 from .train import TrainReport, train
 
-__all__ = ["Predictor", "Prediction", "train", "TrainReport", "load_training_data",
-           "check_file", "split_by_group", "TrainingData", "errors", "assess", "evaluate"]
+__all__ = ["MatrixPredictor", "train", "TrainReport", "load_pairs", "SecantPairs",
+           "check_file", "split_by_group"]

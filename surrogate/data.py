@@ -1,4 +1,24 @@
-"""Training data: rve_solve record files -> arrays, with the schema guard and the data hash."""
+"""Training data of the learned Newton matrix: secant pairs from rve_solve record files.
+
+Under restore updates every Newton trial of a Gauss point in a step starts from the same
+committed state, so two trials i < j of that point and step give a secant of the map
+∇Δu → σ near iterate i:
+
+    s = sym(H_j − H_i),   y = σ_j − σ_i,   state: (σ_i, D_i, H_i)
+
+— what a Newton matrix at iterate i should reproduce (D_N : s ≈ y). Trials are grouped by
+(file, run_id, path_id, gauss_point, step, stress_before): the same point, step and start
+state. Pairs are kept when j − i ≤ ``ahead`` and |s| ≥ ``min_rel``·|sym H_i| (smaller
+secants are the DEM's noise, not its response: measured σ̂ 0.005–0.04 at 1–10 % of |H|).
+Committed rows are not trials; a committed row gives the pair (committed increment, stress
+change) of the step it ends — the per-point secant baseline (coupled.fem.secant) of the
+next step's trials, stored with them as ``prev_s``, ``prev_y`` (NaN where there is none).
+
+Sources: coupled logs (``rve_log.h5`` of restore runs: every Newton trial is a row) and
+datasets whose sampler solved a fan of trial increments around each committed state
+(``surrogate.synthetic.write_dataset(fan=...)``); datasets of committed paths alone hold
+no pairs and are refused.
+"""
 from __future__ import annotations
 
 import hashlib
@@ -9,34 +29,41 @@ import numpy as np
 
 import data_schema as S
 
-TENSORS = ("stress_before", "tangent_before", "grad_du", "stress", "tangent")
-KEYS = ("run_id", "path_id", "gauss_point")
+from .features import sym, to_mandel
+
+VARIABLES = ("run_id", "path_id", "gauss_point", "step", "committed", "grad_du",
+             "stress_before", "stress", "tangent")
 
 
 @dataclass
-class TrainingData:
-    """Rows for training: tensors (n, ...) float64, the group of each row, provenance."""
+class SecantPairs:
+    """Pairs (n rows): the state at iterate i and the secant (s, y) to a later trial."""
 
-    stress_before: np.ndarray
-    tangent_before: np.ndarray
-    grad_du: np.ndarray
-    stress: np.ndarray
-    tangent: np.ndarray
+    stress: np.ndarray            # (n,3,3) σ_i
+    tangent: np.ndarray           # (n,3,3,3,3) eq. 9 tangent of trial i
+    grad_du: np.ndarray           # (n,3,3) H_i, from the start-of-step state
+    s: np.ndarray                 # (n,3,3) sym(H_j − H_i)
+    y: np.ndarray                 # (n,3,3) σ_j − σ_i
+    prev_s: np.ndarray            # (n,3,3) the point's previous committed increment (or NaN)
+    prev_y: np.ndarray            # (n,3,3) the stress change it caused (or NaN)
     groups: np.ndarray            # (n,) int: one id per (file, run_id, path_id, gauss_point)
-    schema_version: str           # highest version among the files (all of the same major)
-    data_hash: str                # sha256 over the selected rows (see load_training_data)
+    schema_version: str
+    data_hash: str
     files: list[str] = field(default_factory=list)
-    dropped: int = 0              # rows left out: p_before <= 0 or zero increment
+    counts: dict = field(default_factory=dict)   # trials, pairs kept, dropped (small / p<=0)
 
     def __len__(self) -> int:
         return len(self.groups)
 
+    def select(self, mask: np.ndarray) -> "SecantPairs":
+        arrays = {k: getattr(self, k)[mask] for k in
+                  ("stress", "tangent", "grad_du", "s", "y", "prev_s", "prev_y", "groups")}
+        return SecantPairs(**arrays, schema_version=self.schema_version,
+                           data_hash=self.data_hash, files=self.files, counts=self.counts)
+
 
 def check_file(path) -> str:
-    """The schema_version of a usable file; ValueError naming the problem otherwise.
-
-    Usable: kind ``rve_solve``, the schema major of this code, ``tangent_before`` stored.
-    """
+    """The schema_version of a usable rve_solve file; ValueError naming the problem."""
     path = os.fspath(path)
     try:
         attrs = S.read_attrs(path)
@@ -46,8 +73,8 @@ def check_file(path) -> str:
         raise ValueError(f"{path}: not a readable HDF5 record file ({exc})") from None
     kind = attrs.get("kind")
     if kind != "rve_solve":
-        raise ValueError(f"{path}: kind is {kind!r}; the surrogate trains on 'rve_solve' "
-                         "record files")
+        raise ValueError(f"{path}: kind is {kind!r}; the learned Newton matrix trains on "
+                         "'rve_solve' record files (coupled logs, datasets with trial fans)")
     version = attrs.get("schema_version")
     supported = S.SCHEMA_VERSION
     try:
@@ -59,65 +86,94 @@ def check_file(path) -> str:
         raise ValueError(f"{path}: schema_version {version} is not supported (this code "
                          f"reads schema {S.parse_version(supported)[0]}.x, current "
                          f"{supported})")
-    try:
-        S.read_records(path, ["tangent_before"], rows=slice(0, 0))
-    except KeyError:
-        raise ValueError(f"{path}: no 'tangent_before' variable (schema >= 1.1 optional "
-                         "variable: the committed tangent each solve started from); the "
-                         "surrogate needs it as its state input. Regenerate or re-log the "
-                         "file with tangent_before")
     return str(version)
 
 
-def load_training_data(paths, *, committed_only: bool = True) -> TrainingData:
-    """Rows of one or more rve_solve files (every file checked with :func:`check_file`).
+def _norm(x: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(to_mandel(x), axis=-1)
 
-    ``committed_only`` (default): only rows with ``committed == True``; otherwise coupled
-    logs' Newton trials are kept too (same start state, other ∇Δu). Rows with
-    p_before <= 0 or ∇Δu = 0 are dropped (the features are scaled by p and |∇Δu|). ``data_hash`` is the sha256
-    of the selected rows' tensors and group keys, file after file, so it does not depend on
-    file names, creation times or compression.
+
+def load_pairs(paths, *, min_rel: float = 1e-2, ahead: int = 3) -> SecantPairs:
+    """The secant pairs of one or more rve_solve files (see the module docstring).
+
+    ``data_hash`` is the sha256 of the selected pairs, file after file (not of file names
+    or creation times). ValueError when no file holds a pair.
     """
     if isinstance(paths, (str, os.PathLike)):
         paths = [paths]
     paths = [os.fspath(p) for p in paths]
     if not paths:
         raise ValueError("no training files given")
+    if not 0 <= min_rel < 1:
+        raise ValueError(f"min_rel must be in [0, 1), got {min_rel}")
+    if ahead < 1:
+        raise ValueError(f"ahead must be >= 1, got {ahead}")
     versions = [check_file(p) for p in paths]
-    h = hashlib.sha256(f"femxdem-surrogate-data v1 committed_only={committed_only}".encode())
-    cols = {k: [] for k in TENSORS}
-    groups, dropped, offset = [], 0, 0
-    for i, path in enumerate(paths):
-        where = {"committed": True} if committed_only else None
-        r = S.read_records(path, list(TENSORS + KEYS), where=where)
-        keep = ((-np.trace(r["stress_before"], axis1=1, axis2=2) > 0)
-                & (np.abs(r["grad_du"] + r["grad_du"].transpose(0, 2, 1)).max(axis=(1, 2)) > 0))
-        dropped += int((~keep).sum())
-        r = {k: v[keep] for k, v in r.items()}
-        for k in TENSORS:
-            a = np.ascontiguousarray(r[k], dtype=np.float64)
-            cols[k].append(a)
-            h.update(a.tobytes())
-        key = np.array([f"{run}\x00{pid}\x00{gp}" for run, pid, gp in
-                        zip(r["run_id"], r["path_id"], r["gauss_point"])], dtype=object)
-        h.update("\x01".join(key.tolist()).encode())
-        uniq, inv = np.unique(key.astype(str), return_inverse=True) if len(key) else ([], [])
+    h = hashlib.sha256(f"femxdem secant pairs v1 min_rel={min_rel} ahead={ahead}".encode())
+    out = {k: [] for k in ("i", "j", "prev")}
+    cols, groups, offset = [], [], 0
+    counts = dict(trials=0, pairs=0, dropped_small=0, dropped_pressure=0)
+    for path in paths:
+        r = S.read_records(path, list(VARIABLES))
+        point = np.array([f"{a}\x00{b}\x00{c}" for a, b, c in
+                          zip(r["run_id"], r["path_id"], r["gauss_point"])], dtype=object)
+        start = [row.tobytes() for row in np.ascontiguousarray(r["stress_before"])]
+        ends = [row.tobytes() for row in np.ascontiguousarray(r["stress"])]
+        committed = np.asarray(r["committed"], bool)
+        # the committed pair that ended in each state: (point, stress after) -> row
+        ended = {(point[k], ends[k]): k for k in np.flatnonzero(committed)}
+        trials: dict[tuple, list[int]] = {}
+        for k in np.flatnonzero(~committed):
+            trials.setdefault((point[k], int(r["step"][k]), start[k]), []).append(k)
+        counts["trials"] += int((~committed).sum())
+        ii, jj, pp = [], [], []
+        p = -np.trace(r["stress"], axis1=1, axis2=2) / 3.0
+        size = _norm(r["grad_du"])
+        for (pt, _, st), rows in trials.items():
+            prev = ended.get((pt, st), -1)
+            for a, i in enumerate(rows):
+                for j in rows[a + 1:a + 1 + ahead]:
+                    if p[i] <= 0 or size[i] <= 0:
+                        counts["dropped_pressure"] += 1
+                        continue
+                    if _norm(r["grad_du"][j] - r["grad_du"][i]) < min_rel * size[i]:
+                        counts["dropped_small"] += 1
+                        continue
+                    ii.append(i), jj.append(j), pp.append(prev)
+        ii, jj, pp = (np.asarray(a, np.int64) for a in (ii, jj, pp))
+        nan = np.full((len(ii), 3, 3), np.nan)
+        has = pp >= 0
+        prev_s, prev_y = nan.copy(), nan.copy()
+        prev_s[has] = sym(r["grad_du"][pp[has]])
+        prev_y[has] = r["stress"][pp[has]] - r["stress_before"][pp[has]]
+        block = dict(stress=r["stress"][ii], tangent=r["tangent"][ii], grad_du=r["grad_du"][ii],
+                     s=sym(r["grad_du"][jj] - r["grad_du"][ii]),
+                     y=r["stress"][jj] - r["stress"][ii], prev_s=prev_s, prev_y=prev_y)
+        block = {k: np.ascontiguousarray(v, np.float64) for k, v in block.items()}
+        for v in block.values():
+            h.update(v.tobytes())
+        uniq, inv = np.unique(point[ii].astype(str), return_inverse=True) if len(ii) \
+            else (np.array([]), np.zeros(0, np.int64))
+        h.update("\x01".join(uniq.tolist()).encode())
+        cols.append(block)
         groups.append(np.asarray(inv, np.int64) + offset)
         offset += len(uniq)
-    data = {k: np.concatenate(v) for k, v in cols.items()}
-    if not len(data["stress"]):
-        raise ValueError(f"no usable rows in {', '.join(paths)} (committed_only="
-                         f"{committed_only}, {dropped} rows with p_before <= 0 or zero grad_du)")
-    version = max(versions, key=S.parse_version)
-    return TrainingData(**data, groups=np.concatenate(groups), schema_version=version,
-                        data_hash=h.hexdigest(), files=paths, dropped=dropped)
+        counts["pairs"] += len(ii)
+    data = {k: np.concatenate([c[k] for c in cols]) for k in cols[0]}
+    if not len(data["s"]):
+        raise ValueError(f"no secant pairs in {', '.join(paths)}: they come from Newton "
+                         "trials of restore runs (a coupled rve_log.h5) or datasets sampled "
+                         f"with trial fans ({counts})")
+    return SecantPairs(**data, groups=np.concatenate(groups),
+                       schema_version=max(versions, key=S.parse_version),
+                       data_hash=h.hexdigest(), files=paths, counts=counts)
 
 
 def split_by_group(groups: np.ndarray, val_fraction: float, seed: int):
-    """(train mask, val mask): whole groups (strain paths / Gauss points) go to one side."""
+    """(train mask, val mask): whole groups (Gauss points / strain paths) go to one side."""
     uniq = np.unique(groups)
     if len(uniq) < 2:
-        raise ValueError(f"need at least 2 strain paths / Gauss points to split by path, "
+        raise ValueError(f"need at least 2 Gauss points / strain paths to split by point, "
                          f"found {len(uniq)}")
     if not 0 < val_fraction < 1:
         raise ValueError(f"val_fraction must be in (0, 1), got {val_fraction}")

@@ -2,23 +2,25 @@
 
 Keys (all required)::
 
-    format "femxdem-surrogate", format_version 1
-    schema_version   data schema of the training files ("1.1")
-    data_hash        sha256 of the training rows (surrogate.data.load_training_data)
+    format "femxdem-newton-matrix", format_version 2
+    schema_version   data schema of the training files ("1.2")
+    data_hash        sha256 of the training pairs (surrogate.data.load_pairs)
     network          Ensemble.config(): n_in, n_out, members, hidden, activation
-    state_dict       the ensemble's weights (float32)
-    input_names, output_names          the feature layout (surrogate.features)
-    x_mean, x_std, y_mean, y_std       standardization, float64 tensors
-    x_min, x_max     range of the standardized inputs over the training rows
+    state_dict       the ensemble's weights (float64)
+    input_names      the feature layout (surrogate.features)
+    x_mean, x_std    standardization of the inputs, float64 tensors
+    x_min, x_max     range of the standardized inputs over the training pairs
     range_margin     fraction of (x_max - x_min) allowed beyond the range
-    spread_threshold ensemble spread above which a prediction is not trusted
+    floor            D_N >= floor · D (surrogate.model.newton_matrix)
+    spread_threshold ensemble spread above which a matrix is not trusted (fall back)
     spread_calibration  {quantile, factor, validation_quantile}
-    training         settings, files, rows, groups, seconds, torch version
-    validation       validation errors (surrogate.metrics.errors), model and baseline
+    training         settings, files, pair counts, seconds, torch version
+    validation       the validation table: model, eq. 9, per-point secant (rel. RMSE)
     history          learning curves: epoch, train_loss, val_loss
 
 Loaded with ``torch.load(weights_only=True)`` (no code is unpickled); a missing, foreign or
-malformed file raises :class:`ModelFileError` (a ValueError) naming it.
+malformed file (the retired stress predictor's format 1 included) raises
+:class:`ModelFileError` naming it.
 """
 from __future__ import annotations
 
@@ -31,12 +33,12 @@ import torch
 from coupled.errors import UserError
 
 from . import features as F
-from .model import Ensemble
+from .model import N_OUTPUTS, Ensemble
 
-FORMAT, FORMAT_VERSION = "femxdem-surrogate", 1
+FORMAT, FORMAT_VERSION = "femxdem-newton-matrix", 2
 _TENSORS = {"x_mean": F.N_INPUTS, "x_std": F.N_INPUTS, "x_min": F.N_INPUTS,
-            "x_max": F.N_INPUTS, "y_mean": F.N_OUTPUTS, "y_std": F.N_OUTPUTS}
-_SCALARS = ("range_margin", "spread_threshold")
+            "x_max": F.N_INPUTS}
+_SCALARS = ("range_margin", "spread_threshold", "floor")
 _DICTS = ("network", "state_dict", "spread_calibration", "training", "validation", "history")
 _STRINGS = ("schema_version", "data_hash")
 
@@ -60,7 +62,7 @@ def read_model(path) -> tuple[dict, Ensemble]:
     path = os.fspath(path)
     if not os.path.exists(path):
         raise ModelFileError(f"model file {path} not found",
-                             "check the path (femxdem train DATA.h5 --out MODEL.pt writes one)")
+                             "check the path (femxdem train RVE_LOG.h5 --out MODEL.pt writes one)")
     if os.path.isdir(path):
         raise ModelFileError(f"{path} is a folder, not a model file",
                              "give the MODEL.pt written by femxdem train")
@@ -69,7 +71,7 @@ def read_model(path) -> tuple[dict, Ensemble]:
             warnings.simplefilter("ignore")
             content = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # unpickling errors come in many types
-        raise ModelFileError(f"{path}: not a femxdem surrogate model file "
+        raise ModelFileError(f"{path}: not a femxdem model file "
                              f"(torch cannot read it: {_load_failure(exc)})",
                              "give the MODEL.pt written by femxdem train") from None
     return content, check_model(content, path)
@@ -88,12 +90,16 @@ def _load_failure(exc: Exception) -> str:
 
 
 def check_model(content, where) -> Ensemble:
-    """The network of a model dict; ValueError naming the first problem otherwise."""
+    """The network of a model dict; ModelFileError naming the first problem otherwise."""
     def bad(msg):
-        return ModelFileError(f"{where}: malformed surrogate model file: {msg}")
+        return ModelFileError(f"{where}: malformed model file: {msg}",
+                              "retrain it with this version (femxdem train)")
 
     if not isinstance(content, dict) or content.get("format") != FORMAT:
-        raise bad(f"expected a dict with format {FORMAT!r}")
+        old = isinstance(content, dict) and content.get("format") == "femxdem-surrogate"
+        raise bad("a stress predictor of the retired warm start (format 1); the warm "
+                  "start is now a learned Newton matrix" if old
+                  else f"expected a dict with format {FORMAT!r}")
     if content.get("format_version") != FORMAT_VERSION:
         raise bad(f"format_version {content.get('format_version')!r}, this code reads "
                   f"{FORMAT_VERSION}")
@@ -110,17 +116,18 @@ def check_model(content, where) -> Ensemble:
         t = content.get(key)
         if not isinstance(t, torch.Tensor) or t.shape != (n,) or not torch.isfinite(t).all():
             raise bad(f"{key} must be a finite tensor of shape ({n},)")
-    if list(content.get("input_names", ())) != list(F.INPUT_NAMES) or \
-            list(content.get("output_names", ())) != list(F.OUTPUT_NAMES):
-        raise bad("input_names / output_names differ from this code's features")
-    if not (content["x_std"] > 0).all() or not (content["y_std"] > 0).all():
-        raise bad("x_std and y_std must be positive")
+    if list(content.get("input_names", ())) != list(F.INPUT_NAMES):
+        raise bad("input_names differ from this code's features")
+    if not (content["x_std"] > 0).all():
+        raise bad("x_std must be positive")
+    if not 0.0 < content["floor"] < 1.0:
+        raise bad(f"floor {content['floor']} not in (0, 1)")
     cfg = content["network"]
-    if cfg.get("n_in") != F.N_INPUTS or cfg.get("n_out") != F.N_OUTPUTS:
+    if cfg.get("n_in") != F.N_INPUTS or cfg.get("n_out") != N_OUTPUTS:
         raise bad(f"network maps {cfg.get('n_in')} -> {cfg.get('n_out')}, features are "
-                  f"{F.N_INPUTS} -> {F.N_OUTPUTS}")
+                  f"{F.N_INPUTS} -> {N_OUTPUTS}")
     try:
-        net = Ensemble(**cfg)
+        net = Ensemble(**cfg).double()
         net.load_state_dict(content["state_dict"], strict=True)
     except (KeyError, TypeError, RuntimeError, ValueError) as exc:
         raise bad(f"network / state_dict do not match ({exc})") from None

@@ -1,7 +1,6 @@
-"""The warm-start predictor: a trained model file -> stress, tangent and a trust flag."""
+"""The learned Newton matrix at run time: a model file -> D_N per Gauss point, and its guard."""
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -10,62 +9,48 @@ import torch
 import data_schema as S
 
 from . import features as F
-from .model import Ensemble
-from .modelfile import check_model, read_model
-
-CHUNK_ROWS = 65536
+from .model import newton_matrix
+from .modelfile import read_model
 
 
-@dataclass(frozen=True)
-class Prediction:
-    """Everything :meth:`Predictor.predict` decides from, per row."""
+@dataclass
+class MatrixPrediction:
+    """The ensemble mean D_N (n,6,6, Mandel), its spread (n,) (Frobenius norm of the members'
+    standard deviation over that of the mean), and whether the inputs are within the
+    training range (n,)."""
 
-    stress: np.ndarray     # (n, 3, 3) Pa, exactly symmetric
-    tangent: np.ndarray    # (n, 3, 3, 3, 3) Pa, exactly major and minor symmetric
-    trusted: np.ndarray    # (n,) bool: in_range and spread <= threshold
-    in_range: np.ndarray   # (n,) bool: valid and every standardized input within range
-    spread: np.ndarray     # (n,) ensemble spread (standardized output units)
-    valid: np.ndarray      # (n,) bool: finite inputs, p_before > 0, sym ∇Δu != 0
+    matrix: np.ndarray
+    spread: np.ndarray
+    in_range: np.ndarray
 
 
-class Predictor:
-    """``Predictor.load("MODEL.pt").predict(stress_before, tangent_before, grad_du)``.
+class MatrixPredictor:
+    """``matrix(stress, tangent, grad_du)`` -> (D_N (n,3,3,3,3), trusted (n,)).
 
-    Arithmetic: features and reconstruction in float64, the network in float32.
-    Untrusted rows still get a prediction (rows that cannot be scaled, p_before <= 0,
-    sym ∇Δu = 0 or non-finite inputs, get the baseline D_before : ∇Δu + spin); the caller
-    runs the DEM for them.
-    """
+    Trusted: inputs within the training range (± range_margin of its width) and ensemble
+    spread at most spread_threshold. Untrusted rows return the tangent given (a caller
+    falls back to its own matrix there)."""
 
-    def __init__(self, content: dict, net: Ensemble | None = None, path=None):
-        self.content = content
-        self.net = check_model(content, path or "model") if net is None else net.eval()
-        self.path = None if path is None else os.fspath(path)
-        f64 = lambda k: content[k].detach().cpu().numpy().astype(np.float64)  # noqa: E731
-        self._x_mean, self._x_std = f64("x_mean"), f64("x_std")
-        self._y_mean, self._y_std = f64("y_mean"), f64("y_std")
-        width = f64("x_max") - f64("x_min")
-        margin = float(content["range_margin"]) * width
-        self._lo, self._hi = f64("x_min") - margin, f64("x_max") + margin
+    def __init__(self, content: dict, net, path=None):
+        self.content, self.net, self.path = content, net, path
+        self.floor = float(content["floor"])
+        self.x_mean = content["x_mean"].numpy()
+        self.x_std = content["x_std"].numpy()
+        lo, hi = content["x_min"].numpy(), content["x_max"].numpy()
+        margin = content["range_margin"] * (hi - lo)
+        self.lo, self.hi = lo - margin, hi + margin
 
     @classmethod
-    def load(cls, path) -> "Predictor":
-        """Read and check a model file; ValueError if it is malformed or was trained on data
-        of another schema major than this code's."""
+    def load(cls, path) -> "MatrixPredictor":
         content, net = read_model(path)
-        pred = cls(content, net, path)
-        pred.check_schema(S.SCHEMA_VERSION)
-        return pred
+        return cls(content, net, path=str(path))
 
-    # -- provenance
     @property
     def schema_version(self) -> str:
-        """Data schema version of the training files."""
         return self.content["schema_version"]
 
     @property
     def data_hash(self) -> str:
-        """sha256 of the training rows."""
         return self.content["data_hash"]
 
     @property
@@ -74,7 +59,6 @@ class Predictor:
 
     @property
     def validation(self) -> dict:
-        """Validation errors recorded at training time."""
         return self.content["validation"]
 
     def check_schema(self, version) -> None:
@@ -82,48 +66,38 @@ class Predictor:
         mine, theirs = S.parse_version(self.schema_version), S.parse_version(version)
         if mine[0] != theirs[0]:
             raise ValueError(f"schema version {version} is not compatible with this "
-                             f"surrogate model (trained on schema {self.schema_version} data"
+                             f"model (trained on schema {self.schema_version} data"
                              f"{'' if self.path is None else ', ' + self.path})")
 
-    # -- prediction
-    def predict(self, stress_before, tangent_before, grad_du):
-        """(stress (n,3,3), tangent (n,3,3,3,3), trusted (n,) bool) after the increments."""
-        r = self.predict_details(stress_before, tangent_before, grad_du)
-        return r.stress, r.tangent, r.trusted
-
-    def predict_details(self, stress_before, tangent_before, grad_du) -> Prediction:
-        """:meth:`predict` with the guard's parts (range, spread, validity)."""
-        x, valid = F.encode_inputs(stress_before, tangent_before, grad_du)
-        z = (x - self._x_mean) / self._x_std
-        in_range = valid & ((z >= self._lo) & (z <= self._hi)).all(axis=1)
-        mean, spread = self._ensemble(z)
-        y = mean * self._y_std + self._y_mean
-        y[~valid] = 0.0
-        stress, tangent = F.decode_outputs(y, stress_before, tangent_before, grad_du)
-        spread = np.where(valid, spread, np.inf)
-        trusted = in_range & (spread <= self.spread_threshold)
-        return Prediction(stress, tangent, trusted, in_range, spread, valid)
-
-    def _ensemble(self, z: np.ndarray):
-        """Ensemble mean (n, 27) and spread (n,) in standardized output units.
-
-        spread = max(RMS over the 6 stress outputs, RMS over the 21 tangent outputs) of the
-        members' standard deviation.
-        """
-        means, spreads = [], []
+    def details(self, stress, tangent, grad_du) -> MatrixPrediction:
+        x, D, h, _ = F.encode_state(stress, tangent, grad_du)
+        z = (x - self.x_mean) / self.x_std
         with torch.no_grad():
-            for i in range(0, max(len(z), 1), CHUNK_ROWS):
-                out = self.net(torch.from_numpy(z[i:i + CHUNK_ROWS]).float()).double()
-                mean = out.mean(dim=0)
-                var = (out - mean).pow(2).mean(dim=0)        # members' variance
-                spreads.append(torch.maximum(var[:, :F.N_STRESS].mean(dim=1),
-                                             var[:, F.N_STRESS:].mean(dim=1)).sqrt().numpy())
-                means.append(mean.numpy())
-        return np.concatenate(means), np.concatenate(spreads)
+            out = self.net(torch.from_numpy(z))                        # (K, n, 8)
+            Dt, ht = torch.from_numpy(D), torch.from_numpy(h)
+            members = newton_matrix(out, Dt.expand(len(out), *Dt.shape),
+                                    ht.expand(len(out), *ht.shape), self.floor).numpy()
+        mean = members.mean(axis=0)
+        spread = (np.linalg.norm(members.std(axis=0), axis=(1, 2))
+                  / np.maximum(np.linalg.norm(mean, axis=(1, 2)), 1e-300))
+        in_range = ((z >= self.lo) & (z <= self.hi)).all(axis=1)
+        return MatrixPrediction(mean, spread, in_range)
+
+    def matrix(self, stress, tangent, grad_du):
+        stress, tangent, grad_du = (np.asarray(a, np.float64) for a in (stress, tangent, grad_du))
+        n = len(stress)
+        ok = (F.mean_pressure(stress) > 0) & \
+            (np.linalg.norm(F.to_mandel(grad_du), axis=-1) > 0) & \
+            np.isfinite(tangent).reshape(n, -1).all(axis=1)
+        out, trusted = tangent.copy(), np.zeros(n, bool)
+        if ok.any():
+            d = self.details(stress[ok], tangent[ok], grad_du[ok])
+            good = d.in_range & (d.spread <= self.spread_threshold)
+            idx = np.flatnonzero(ok)[good]
+            out[idx] = F.mandel_to_tangent(d.matrix[good])
+            trusted[idx] = True
+        return out, trusted
 
     def __repr__(self):
-        t = self.content["training"]
-        return (f"Predictor({self.path or 'in memory'}: {self.net.members} members, "
-                f"schema {self.schema_version}, data {self.data_hash[:12]}, "
-                f"{t.get('rows_train', '?')} training rows)")
-
+        return (f"MatrixPredictor({self.path!r}, schema {self.schema_version}, data "
+                f"{self.data_hash[:12]})")

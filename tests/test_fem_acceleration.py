@@ -1,5 +1,6 @@
 """Newton options added for DEM materials: Anderson acceleration, the extrapolated predictor,
-and the exact re-solve hook (``verify``) through which only exact responses commit."""
+and an outside Newton matrix (the learned warm start's hook): it shapes the iterates, the
+material answers every one."""
 import numpy as np
 
 from coupled.constitutive import Response
@@ -50,43 +51,59 @@ def test_extrapolated_predictor_starts_closer():
         1e-5 * abs(tan.records[-1].nominal_axial_stress)
 
 
-class Approximate(LinearElastic):
-    """Trials 10 % too soft (a predictor) until verify() answers with the exact material;
-    from then on, until the commit, trials are exact (the protocol of a warm start)."""
+class TrueMatrix:
+    """A "learned" Newton matrix (coupled.fem.secant.NewtonMatrix) that knows the material:
+    the tangent 5x too stiff divided by 5 -- a perfect model."""
 
-    def __init__(self, n, **kw):
-        super().__init__(60e6, 0.3, n, **kw)
-        self.verified, self.exact_mode = 0, False
+    def __init__(self):
+        self.calls = 0
 
-    def trial(self, grad_du):
-        r = super().trial(grad_du)
-        if self.exact_mode:
-            return r
-        return Response(self.stress + 0.9 * (r.stress - self.stress), 0.9 * r.tangent)
-
-    def verify(self, grad_du):
-        if self.exact_mode:
-            return None
-        self.verified += 1
-        self.exact_mode = True
-        return self.trial(grad_du)
-
-    def commit(self):
-        assert self.exact_mode, "an unverified (approximate) state must never commit"
-        super().commit()
-        self.exact_mode = False
+    def matrix(self, stress, tangent, grad_du):
+        self.calls += 1
+        return tangent / 5.0, np.ones(len(tangent), bool)
 
 
-def test_only_verified_responses_commit():
-    spec = cube_mesh(elements=(2, 2, 2))
-    n = spec.n_elements * 8
-    ref = Solver(spec, LinearElastic(60e6, 0.3, n, initial_stress=-P0 * np.eye(3)),
-                 platen_bc(spec), SolverOptions(rtol_force=1e-8, anderson=0, predictor="tangent"), pressure=P0)
-    rec_ref = ref.solve_step(Increment(-2e-4 * ref.height0, P0))[-1]
-    m = Approximate(n, initial_stress=-P0 * np.eye(3))
-    s = Solver(spec, m, platen_bc(spec), SolverOptions(rtol_force=1e-8, max_iter=80, anderson=0, predictor="tangent"),
-               pressure=P0)
-    rec = s.solve_step(Increment(-2e-4 * s.height0, P0))[-1]
-    assert m.verified >= 1
-    assert abs(rec.nominal_axial_stress - rec_ref.nominal_axial_stress) < 1e-6 * rec_ref.nominal_axial_stress
-    np.testing.assert_allclose(m.stress, ref.model.stress, rtol=1e-6, atol=1e-3)
+class WrongMatrix:
+    """A wrong model: 50x too soft wherever it is trusted (every other point)."""
+
+    def matrix(self, stress, tangent, grad_du):
+        trusted = np.arange(len(tangent)) % 2 == 0
+        return tangent / 50.0, trusted
+
+
+def _run_with(newton_matrix, steps=3, **opt):
+    spec = cube_mesh(elements=(2, 2, 3))
+    m = StiffTangent(spec.n_elements * 8, initial_stress=-P0 * np.eye(3))
+    s = Solver(spec, m, platen_bc(spec), SolverOptions(**{"rtol_force": 1e-6, "max_iter": 80,
+                                                          "anderson": 4, **opt}),
+               pressure=P0, newton_matrix=newton_matrix)
+    for _ in s.run_loading(axial_loading(s.height0, 0.006, steps, pressure=P0)):
+        pass
+    return s
+
+
+def test_a_good_newton_matrix_cuts_iterations_same_answer():
+    eq9 = _run_with(None)
+    good = TrueMatrix()
+    learned = _run_with(good)
+    n_eq9 = sum(r.iterations for r in eq9.records)
+    n_learned = sum(r.iterations for r in learned.records)
+    print("iterations eq. 9", n_eq9, "learned", n_learned)
+    assert good.calls > 0 and n_learned < n_eq9
+    a, b = eq9.records[-1].nominal_axial_stress, learned.records[-1].nominal_axial_stress
+    assert abs(a - b) < 1e-5 * abs(a)
+    assert sum(n for _, n, _ in learned.matrix_history) > 0
+
+
+def test_a_wrong_newton_matrix_costs_iterations_never_the_answer():
+    """A matrix that made the residual rise is dropped for the attempt; the run converges to
+    the same state as with eq. 9 (every iterate is the material's own answer)."""
+    eq9 = _run_with(None)
+    wrong = _run_with(WrongMatrix())
+    a, b = eq9.records[-1].nominal_axial_stress, wrong.records[-1].nominal_axial_stress
+    assert abs(a - b) < 1e-5 * abs(a)
+    # the same equilibrium state at every Gauss point, within the tolerance
+    np.testing.assert_allclose(wrong.model.stress, eq9.model.stress, rtol=0, atol=1e-4 * P0)
+    assert wrong.learned_dropped > 0
+    hist = wrong.matrix_history
+    assert sum(b for _, _, b in hist) > 0 and sum(a for _, a, _ in hist) > 0

@@ -37,7 +37,7 @@ from .boundary import BoundaryConditions
 from .element import HexS2Rule, jacobian_quality, volume_geometry
 from .linear import KINDS as LINEAR_KINDS, LinearSolveFailed, Reuse, solve_linear
 from .mesh import Specimen
-from .secant import SecantPairs
+from .secant import NewtonMatrix, SecantPairs
 
 
 # ---- errors ----------------------------------------------------------------------------
@@ -105,6 +105,11 @@ def axial_loading(height: float, axial_strain: float, n_steps: int,
     +0.1 is CTC to 10 %, −0.1 is CTE), at constant confining ``pressure``."""
     dw = -float(axial_strain) * float(height) / int(n_steps)
     return [Increment(dw, pressure) for _ in range(int(n_steps))]
+
+
+LEARNED_RISE = 1.2
+"""A learned Newton matrix whose correction raised the residual by more than this factor is
+dropped for the rest of the attempt."""
 
 
 @dataclass
@@ -286,7 +291,7 @@ class Solver:
     def __init__(self, specimen: Specimen, model, bc: BoundaryConditions,
                  options: SolverOptions | None = None, rule: HexS2Rule | None = None,
                  pressure: float = 0.0, progress: Callable[[IterationInfo], None] | None = None,
-                 observers: Iterable[Observer] = ()):
+                 observers: Iterable[Observer] = (), newton_matrix: NewtonMatrix | None = None):
         self.spec = specimen
         self.model = model
         self.bc = bc
@@ -294,8 +299,11 @@ class Solver:
         self.rule = rule or HexS2Rule()
         self.progress = progress
         self.observers = Observers(observers)
-        # a plain Constitutive has no verify: its trials are exact
-        self._verify = getattr(model, "verify", lambda grad_du: None)
+        self.newton_matrix = newton_matrix
+        self._shaped = None         # points whose current iterate a learned matrix shaped
+        self._learned_ok = True     # the learned matrix may shape this attempt's iterates
+        self.learned_dropped = 0    # attempts in which it made the residual rise (dropped)
+        self.matrix_history: list[tuple[int, int, int]] = []   # (step, learned, fallback)
         self._step_trials = 0       # trials of the current (sub)step, failed attempts included
         self._step_xyz = None       # its Gauss point coordinates at the start
         self.secant = (SecantPairs(depth=self.opt.secant_trials, floor=self.opt.secant_floor,
@@ -338,11 +346,23 @@ class Solver:
         self._floor = (self.opt.tangent_floor * isotropic_part(np.mean(model.tangent, axis=0))
                        if self.opt.tangent_floor > 0 else None)
 
-    def _newton_tangent(self, tangent: np.ndarray) -> np.ndarray:
-        """The Newton matrix's tangent: secant-softened (if asked) and floored (if asked);
-        the stress never sees it."""
+    def _newton_tangent(self, tangent: np.ndarray, stress: np.ndarray | None = None,
+                        H: np.ndarray | None = None, step: int | None = None) -> np.ndarray:
+        """The Newton matrix's tangent: secant-softened (if asked), replaced by a learned
+        matrix where one is given and trusted (at an iterate H with its trial stress), and
+        floored (if asked); the stress never sees it."""
         if self.secant is not None:
             tangent = self.secant.matrix(tangent)
+        if self.newton_matrix is not None and H is not None and self._learned_ok:
+            learned, trusted = self.newton_matrix.matrix(stress, tangent, H)
+            tangent = np.where(trusted[:, None, None, None, None], learned, tangent)
+            self._shaped = np.asarray(trusted, bool)
+            n = int(self._shaped.sum())
+            if self.matrix_history and self.matrix_history[-1][0] == step:
+                _, a, b = self.matrix_history[-1]
+                self.matrix_history[-1] = (step, a + n, b + len(trusted) - n)
+            else:
+                self.matrix_history.append((step, n, len(trusted) - n))
         return tangent if self._floor is None else tangent + self._floor
 
     def _within_noise_band(self, rf: float) -> bool:
@@ -418,25 +438,12 @@ class Solver:
 
     def _attempt(self, dw: float, p_end: float, step: int, substep: int, frac: float) -> _Trial:
         """Newton iterations for one (sub)increment from the committed state; no commit.
-
-        A model whose trials are approximate (a surrogate warm start) answers ``verify`` at
-        the end of an attempt with the exact response at its last increment (a DEM round;
-        None: the trials already were exact). A converged attempt commits only if equilibrium
-        holds with that response; a rejected or failed one is redone from the start, as a
-        run without the approximate model would (same start, same budget), since the model
-        now answers exactly.
-        """
-        while True:
-            out = self._iterate(dw, p_end, step, substep, frac)
-            exact = self._verify(out.H)          # may run a DEM round
-            if exact is None:
-                if out.trial is None:
-                    raise NotConverged(out.force_hist, out.reason)
-                return out.trial
-            if out.trial is not None:
-                checked = self._recheck(out, exact, step)
-                if checked is not None:
-                    return checked
+        Every iterate is the material's own response (a learned Newton matrix shapes the
+        iterates, never answers for the material)."""
+        out = self._iterate(dw, p_end, step, substep, frac)
+        if out.trial is None:
+            raise NotConverged(out.force_hist, out.reason)
+        return out.trial
 
     def _evaluate(self, H, resp, x_t, p_end, step, force_hist, disp_hist, rd, ref=None):
         """Residual of a trial response on its geometry; records the iteration. ``ref``: the
@@ -486,6 +493,7 @@ class Solver:
         H = None
         best, stall = np.inf, 0   # the stagnation rule's progress count
         best_trial = None
+        self._shaped, self._learned_ok = None, True
         corrections = []          # relative size max|ΔH| / max|H| of each Newton correction
         if self.secant is not None:
             self.secant.reset_trials()
@@ -498,6 +506,8 @@ class Solver:
                                    / max(float(np.abs(H).max()), 1e-300))
             self._check_geometry(x_t, H)
             resp = self.model.trial(H)
+            if self._shaped is not None:
+                resp = replace(resp, used_predictor=self._shaped)
             self.trials_total += 1
             res = self._evaluate(H, resp, x_t, p_end, step, fh, dh, rd)
             info = IterationInfo(step, substep, frac, k, res.rf, rd, time.perf_counter() - t0)
@@ -508,6 +518,12 @@ class Solver:
                            fh, dh)
             if self._converged(res.rf, rd, res.r_abs):
                 return _Outcome(trial, H, fh, ref=res.ref)
+            if self._shaped is not None and self._shaped.any() and len(fh) > 1 and \
+                    fh[-1] > LEARNED_RISE * fh[-2]:
+                # a learned matrix that made the residual rise is not used again in this
+                # attempt: a wrong model costs rounds, never convergence
+                self._learned_ok, self._shaped = False, None
+                self.learned_dropped += 1
             if not np.isfinite(res.rf) or res.rf > o.divergence:
                 return _Outcome(None, H, fh, "diverged")
             # noise-aware stagnation: no progress beyond σ̂ for a while, within the band
@@ -534,7 +550,7 @@ class Solver:
                 break
             if self.secant is not None:
                 self.secant.add_trial(H, resp.stress)
-            K, _ = asm.stiffness(res.geom, self._newton_tangent(resp.tangent),
+            K, _ = asm.stiffness(res.geom, self._newton_tangent(resp.tangent, resp.stress, H, step),
                                  x_t if (upd and o.pressure_stiffness) else None, p_end)
             delta = self._solve(K, res.R[asm.free_dofs])
             if o.anderson > 0:
@@ -598,18 +614,6 @@ class Solver:
         # the committed reaction is that of the state that commits (the re-solve)
         tr.reaction_full = f0 - self._external(tr.x, tr.pressure)
 
-    def _recheck(self, out: _Outcome, exact, step) -> _Trial | None:
-        """Equilibrium at the converged increment with the exact response, or None."""
-        tr = out.trial
-        self.trials_total += 1
-        rd = tr.disp_hist[-1]
-        # judged on the same force scale as the approximate trial it checks
-        res = self._evaluate(tr.H, exact, tr.x, tr.pressure, step, tr.force_hist, tr.disp_hist,
-                             rd, ref=out.ref)
-        if not self._converged(res.rf, rd, res.r_abs):
-            return None
-        return replace(tr, geom=res.geom, reaction_full=res.reaction)
-
     def _observe_trial(self, step, H, resp) -> None:
         if self._step_xyz is None:
             self._step_xyz = self.gauss_points()
@@ -657,6 +661,7 @@ class Solver:
                     tangent_floor=self._floor if self._floor is not None else np.zeros(0),
                     records=json.dumps([_record_dict(r) for r in self.records]),
                     noise_history=np.array(self.noise_history, float).reshape(-1, 2),
+                    matrix_history=np.array(self.matrix_history, np.int64).reshape(-1, 3),
                     **(self.secant.state() if self.secant is not None else {}))
 
     def load_state(self, st: dict) -> None:
@@ -676,6 +681,8 @@ class Solver:
                         for d in json.loads(str(st["records"]))]
         if "noise_history" in st and len(st["noise_history"]):
             self.noise_history = [(int(a), float(b)) for a, b in st["noise_history"]]
+        if "matrix_history" in st and len(st["matrix_history"]):
+            self.matrix_history = [tuple(int(v) for v in row) for row in st["matrix_history"]]
             self.noise = self._pooled_noise()
         if self.secant is not None:
             self.secant.load_state(st)

@@ -20,9 +20,21 @@ are dropped. The stress never sees D_N: converged states are the material's own.
 """
 from __future__ import annotations
 
+from typing import Protocol
+
 import numpy as np
 
 from data_schema.invariants import symmetric
+
+
+class NewtonMatrix(Protocol):
+    """A Newton matrix from outside the solver (the learned warm start, ``surrogate``):
+    per Gauss point, at an iterate with trial stress (n,3,3), eq. 9 tangent (n,3,3,3,3) and
+    increment ∇Δu from the start-of-step state (n,3,3), the matrix D_N (n,3,3,3,3) and where
+    to trust it (n,) bool. The solver keeps its own matrix where it is not trusted."""
+
+    def matrix(self, stress: np.ndarray, tangent: np.ndarray,
+               grad_du: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
 
 
 def soften_along(D: np.ndarray, s: np.ndarray, y: np.ndarray, floor: float = 0.2,
