@@ -265,11 +265,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
                    help="override a scene value (repeatable), e.g. --set loading.steps=10")
     p.add_argument("--surrogate", metavar="MODEL.pt",
-                   help="warm-start Newton with this predictor; the DEM verifies every step")
+                   help="warm start: the Newton matrix learned by femxdem train where it is "
+                   "trusted (the DEM evaluates every iterate and produces every committed state)")
     p.set_defaults(func=_cmd_run)
 
-    sub.add_parser("train", help="train the warm-start predictor on rve_solve records "
-                   "(femxdem train --help)")
+    sub.add_parser("train", help="train the warm start (a learned Newton matrix) on the secant pairs of "
+                   "rve_solve records (femxdem train --help)")
 
     p = sub.add_parser("band", help="the measured band: reference runs of a scene that differ "
                        "only in settings that should not matter")

@@ -1,4 +1,4 @@
-"""``femxdem train DATA.h5 [DATA2.h5 ...] --out MODEL.pt``: the training command."""
+"""``femxdem train RVE_LOG.h5 [MORE.h5 ...] --out MODEL.pt``: the training command."""
 from __future__ import annotations
 
 import argparse
@@ -7,31 +7,39 @@ import sys
 
 def build_parser(prog: str = "femxdem train") -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
-        prog=prog, description="Train the warm-start surrogate on rve_solve record files "
-        "(schema >= 1.1 with tangent_before). Writes MODEL.pt, MODEL_curves.png and "
-        "MODEL_metrics.json.")
-    ap.add_argument("files", nargs="+", help="rve_solve HDF5 files (datasets, coupled logs)")
+        prog=prog, description="Train the warm start's learned Newton matrix on the secant "
+        "pairs of rve_solve record files (restore runs' rve_log.h5, datasets with trial "
+        "fans). Writes MODEL.pt, MODEL_curves.png and MODEL_metrics.json; exits 1 without "
+        "writing when the model does not beat the eq. 9 tangent on held-out Gauss points.")
+    ap.add_argument("files", nargs="+", help="rve_solve HDF5 files (not the benchmarked run's)")
     ap.add_argument("--out", required=True, help="model file to write (e.g. model.pt)")
-    ap.add_argument("--members", type=int, default=5, help="ensemble size")
-    ap.add_argument("--epochs", type=int, default=300)
+    ap.add_argument("--members", type=int, default=5, help="ensemble size (>= 2)")
+    ap.add_argument("--epochs", type=int, default=300, help=">= 1")
     ap.add_argument("--seed", type=int, default=0, help="split, initialization, batches")
-    ap.add_argument("--lr", type=float, default=1e-2, help="Adam learning rate (cosine-decayed)")
-    ap.add_argument("--batch-size", type=int, default=256, help="rows per step; 0 = full batch")
+    ap.add_argument("--lr", type=float, default=3e-3, help="Adam learning rate (cosine-decayed)")
+    ap.add_argument("--batch-size", type=int, default=512, help="pairs per step; 0 = full batch")
     ap.add_argument("--hidden", type=int, nargs="+", default=[64, 64], help="hidden widths")
     ap.add_argument("--val-fraction", type=float, default=0.2,
-                    help="fraction of the strain paths / Gauss points held out")
-    ap.add_argument("--rotations", type=int, default=4,
-                    help="randomly rotated copies of each training row (0: none)")
+                    help="fraction of the Gauss points / strain paths held out")
+    ap.add_argument("--rotations", type=int, default=2,
+                    help="randomly rotated copies of each training pair (0: none)")
     ap.add_argument("--weight-decay", type=float, default=0.0)
-    ap.add_argument("--include-trials", action="store_true",
-                    help="also train on uncommitted rows (Newton trials of coupled logs)")
+    ap.add_argument("--floor", type=float, default=0.05,
+                    help="the learned matrix is never softer than this fraction of eq. 9")
+    ap.add_argument("--min-rel", type=float, default=1e-2,
+                    help="drop secant pairs with |s| below this fraction of |sym ∇Δu|")
+    ap.add_argument("--ahead", type=int, default=3,
+                    help="pair each trial with at most this many later trials")
+    ap.add_argument("--allow-worse", action="store_true",
+                    help="write the model even if it loses to eq. 9 on validation")
     ap.add_argument("--threads", type=int, default=1, help="torch threads while training")
     return ap
 
 
 def main_train(argv=None) -> int:
-    """Run the command; 0 on success, 2 on bad input (refused file, bad option value)."""
-    from .train import train
+    """Run the command; 0 on success, 1 when the model loses to eq. 9 (nothing written),
+    2 on bad input (refused file, bad option value)."""
+    from .train import ModelWorse, train
 
     args = build_parser().parse_args(argv)
     try:
@@ -39,15 +47,23 @@ def main_train(argv=None) -> int:
                        lr=args.lr, seed=args.seed, val_fraction=args.val_fraction,
                        hidden=tuple(args.hidden), batch_size=args.batch_size,
                        weight_decay=args.weight_decay, rotations=args.rotations,
-                       committed_only=not args.include_trials, threads=args.threads)
+                       floor=args.floor, min_rel=args.min_rel, ahead=args.ahead,
+                       allow_worse=args.allow_worse, threads=args.threads)
+    except ModelWorse as exc:
+        print(f"femxdem train: {exc}", file=sys.stderr)
+        return 1
     except (ValueError, FileNotFoundError, KeyError) as exc:
         print(f"femxdem train: error: {exc}", file=sys.stderr)
         return 2
-    e = report.errors
-    print("validation error per output (relative RMSE on held-out paths):")
-    print(f"  stress increment  {100 * e['stress_increment_rel_rmse']:7.3f} %")
-    print(f"  tangent           {100 * e['tangent_rel_rmse']:7.3f} %")
-    print(f"  stress            {100 * e['stress_rel_rmse']:7.3f} %")
+    v = report.validation
+    print(f"validation on {report.groups_val} held-out Gauss points ({v['pairs']} secant "
+          "pairs): relative RMSE of D_N : s against y")
+    print(f"  eq. 9 tangent      {100 * v['eq9']:7.1f} %")
+    print(f"  per-point secant   {100 * v['secant']:7.1f} %")
+    print(f"  learned matrix     {100 * v['model']:7.1f} %   (trusted on "
+          f"{100 * v['trusted_fraction']:.0f} % of the pairs)")
+    if not v["beats_secant"]:
+        print("  note: the learned matrix does not beat the per-point secant on validation")
     return 0
 
 

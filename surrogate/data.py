@@ -10,9 +10,11 @@ committed state, so two trials i < j of that point and step give a secant of the
 (file, run_id, path_id, gauss_point, step, stress_before): the same point, step and start
 state. Pairs are kept when j − i ≤ ``ahead`` and |s| ≥ ``min_rel``·|sym H_i| (smaller
 secants are the DEM's noise, not its response: measured σ̂ 0.005–0.04 at 1–10 % of |H|).
-Committed rows are not trials; a committed row gives the pair (committed increment, stress
-change) of the step it ends — the per-point secant baseline (coupled.fem.secant) of the
-next step's trials, stored with them as ``prev_s``, ``prev_y`` (NaN where there is none).
+Every row is a solve from its start state, the committed ones included (a coupled log marks
+the trial that committed; a dataset's committed row is the path's increment). A committed
+row also gives the pair (committed increment, stress change) of the step it ends — the
+per-point secant baseline (coupled.fem.secant) of the next step's trials, stored with them
+as ``prev_s``, ``prev_y`` (NaN where there is none).
 
 Sources: coupled logs (``rve_log.h5`` of restore runs: every Newton trial is a row) and
 datasets whose sampler solved a fan of trial increments around each committed state
@@ -123,9 +125,9 @@ def load_pairs(paths, *, min_rel: float = 1e-2, ahead: int = 3) -> SecantPairs:
         # the committed pair that ended in each state: (point, stress after) -> row
         ended = {(point[k], ends[k]): k for k in np.flatnonzero(committed)}
         trials: dict[tuple, list[int]] = {}
-        for k in np.flatnonzero(~committed):
+        for k in range(len(point)):
             trials.setdefault((point[k], int(r["step"][k]), start[k]), []).append(k)
-        counts["trials"] += int((~committed).sum())
+        counts["trials"] += len(point)
         ii, jj, pp = [], [], []
         p = -np.trace(r["stress"], axis1=1, axis2=2) / 3.0
         size = _norm(r["grad_du"])

@@ -1,4 +1,5 @@
-"""A synthetic rve_solve dataset from an analytic granular-like law (tests, demos; not DEM).
+"""A synthetic rve_solve dataset from an analytic granular-like law (tests, demos; not DEM):
+committed paths and, optionally, a fan of trials around each increment (secant pairs).
 
 Law, per increment ε = sym ∇Δu, W = skew ∇Δu, from the state σ (p = −tr σ/3, s = dev σ)::
 
@@ -78,27 +79,48 @@ def strain_paths(n_paths: int, steps: int, *, strain: float = 5e-4, seed: int = 
 
 
 def write_dataset(path, *, n_paths: int = 40, steps: int = 20, strain: float = 5e-4,
-                  seed: int = 0, p_start: float = 1e5, tangent_before: bool = True,
-                  run_id: str = "synthetic") -> str:
+                  seed: int = 0, p_start: float = 1e5, fan: int = 0, fan_rel: float = 0.05,
+                  linear: bool = False, run_id: str = "synthetic") -> str:
     """Write an rve_solve file: every path starts from the isotropic state −p_start and
     follows :func:`strain_paths`; one committed row per increment (path_id = path,
-    gauss_point = -1). ``tangent_before=False`` omits that variable."""
+    gauss_point = -1). ``fan`` > 0: before each commit, ``fan`` trial rows (committed False,
+    iteration 0..fan-1) from the same start state at the increment perturbed by
+    ``fan_rel``·|∇Δu| in seeded random directions (a restore sampler's trial fan: the
+    secant pairs surrogate.data reads). ``linear``: the law without its N term and spin,
+    with the tangent of the start state in every row (eq. 9 is then the exact secant)."""
     g = strain_paths(n_paths, steps, strain=strain, seed=seed)
+    if linear:
+        g = 0.5 * (g + np.swapaxes(g, 2, 3))
+    rng = np.random.default_rng([seed, 99])
     stress = np.repeat(-p_start * _I[None], n_paths, axis=0)
     tang = tangent(stress)
-    with RecordWriter(path, "rve_solve", mode="w",
-                      diagnostics=("tangent_before",) if tangent_before else (),
+
+    def answer(start, d_start, grad):
+        if linear:
+            eps = 0.5 * (grad + np.swapaxes(grad, 1, 2))
+            return start + np.einsum("nijkl,nkl->nij", d_start, eps), d_start
+        return response(start, grad)
+
+    with RecordWriter(path, "rve_solve", mode="w", diagnostics=("tangent_before",),
                       attrs={"run_id": run_id, "source": "surrogate.synthetic",
                              "seed": seed}) as w:
+        def rows(grad, after, d_after, iteration, committed):
+            return dict(run_id=run_id, path_id=np.arange(n_paths), step=k,
+                        iteration=iteration, gauss_point=-1, gauss_xyz=np.full(3, np.nan),
+                        rve_id="analytic", grad_du=grad, stress_before=stress, stress=after,
+                        tangent=d_after, tangent_before=tang, dem_steps=0, seconds=0.0,
+                        worker=0, committed=committed, used_predictor=False)
+
         for k in range(steps):
-            after, tang_after = response(stress, g[:, k])
-            rows = dict(run_id=run_id, path_id=np.arange(n_paths), step=k, iteration=0,
-                        gauss_point=-1, gauss_xyz=np.full(3, np.nan), rve_id="analytic",
-                        grad_du=g[:, k], stress_before=stress, stress=after,
-                        tangent=tang_after, dem_steps=0, seconds=0.0, worker=0,
-                        committed=True, used_predictor=False)
-            if tangent_before:
-                rows["tangent_before"] = tang
-            w.append(rows)
+            for i in range(fan):
+                z = rng.normal(size=(n_paths, 3, 3))
+                z *= (fan_rel * np.linalg.norm(g[:, k], axis=(1, 2))
+                      / np.linalg.norm(z, axis=(1, 2)))[:, None, None]
+                if linear:
+                    z = 0.5 * (z + np.swapaxes(z, 1, 2))
+                trial = g[:, k] + z
+                w.append(rows(trial, *answer(stress, tang, trial), i, False))
+            after, tang_after = answer(stress, tang, g[:, k])
+            w.append(rows(g[:, k], after, tang_after, fan, True))
             stress, tang = after, tang_after
     return str(path)

@@ -7,6 +7,8 @@ declares it), ``requires_mpi`` (mpirun), ``requires_torch``, ``slow`` (over ~30 
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -53,3 +55,23 @@ def dense300(packing_cache):
 def dense100(packing_cache):
     from rve_sampling.packing import PackingSpec, prepare_packing
     return prepare_packing(PackingSpec(n_particles=100, void_ratio=0.55, seed=3), packing_cache)
+
+
+def femx(*args, ok=True):
+    """The femxdem command in a subprocess; asserts exit 0 unless ``ok=False``."""
+    exe = str(Path(sys.executable).with_name("femxdem"))
+    r = subprocess.run([exe, *map(str, args)], capture_output=True, text=True, timeout=900)
+    if ok:
+        assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    return r
+
+
+@pytest.fixture(scope="session")
+def band(tmp_path_factory, packing_cache):
+    """The measured band of the small scene of tests/test_coupled_run.py: (folder, scene)."""
+    from test_coupled_run import scene
+    d = tmp_path_factory.mktemp("band")
+    sc = scene(d, backend="local", workers=2)
+    r = femx("band", sc, "--out", d / "band")
+    assert "band (worst pair)" in r.stdout
+    return d, sc

@@ -2,29 +2,13 @@
 from __future__ import annotations
 
 import json
-import subprocess
 
 import pytest
 
-from test_coupled_run import EXE, scene
+from conftest import femx
+from test_coupled_run import scene
 
 pytestmark = pytest.mark.requires_yade
-
-
-def femx(*args, ok=True):
-    r = subprocess.run([EXE, *map(str, args)], capture_output=True, text=True, timeout=900)
-    if ok:
-        assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-    return r
-
-
-@pytest.fixture(scope="module")
-def band(tmp_path_factory, packing_cache):
-    d = tmp_path_factory.mktemp("band")
-    sc = scene(d, backend="local", workers=2)
-    r = femx("band", sc, "--out", d / "band")
-    assert "band (worst pair)" in r.stdout
-    return d, sc
 
 
 def test_band_records_its_members_and_pairs(band):

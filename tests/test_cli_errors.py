@@ -180,7 +180,7 @@ CASES = [
     Case("missing-model", (*LE, "--surrogate", "nomodel.pt", "--out", "runs/x"),
          "model file nomodel.pt not found", 2),
     Case("corrupt-model", (*LE, "--surrogate", "junk.pt", "--out", "runs/x"),
-         "junk.pt: not a femxdem surrogate model file", 2),
+         "junk.pt: not a femxdem model file", 2),
     Case("compare-different-meshes", ("compare", "runs/le", "runs/le_big", "--out", "cmp"),
          "have different meshes: 16 vs 128 Gauss points", 2),
     Case("compare-missing-folder", ("compare", "runs/le", "runs/nothere", "--out", "cmp"),
@@ -199,6 +199,8 @@ CASES = [
     Case("train-under-a-missing-root-folder",
          ("train", "runs/dem/rve_log.h5", "--out", "/nonexistent-femxdem-test/sub/m.pt"),
          "folder /nonexistent-femxdem-test/sub does not exist — create it first", 2),
+    Case("train-zero-epochs", ("train", "runs/dem/rve_log.h5", "--out", "m.pt", "--epochs", "0"),
+         "epochs = 0: must be >= 1 (0 epochs is an untrained model)", 2),
     Case("train-onto-a-non-model", ("train", "runs/dem/rve_log.h5", "--out", "runs/le/results.nc"),
          "is not a femxdem model file", 2),
 ]

@@ -234,69 +234,6 @@ def test_killed_worker_is_restarted_and_nothing_is_lost(reference, tmp_path):
     assert_same_numbers(results(out), results(reference))
 
 
-class WrongPredictor:
-    """A deliberately wrong predictor, trusted everywhere: half the stress increment."""
-
-    def predict(self, stress_before, tangent_before, grad_du):
-        from coupled.warm_start import TangentPredictor
-        s, d, ok = TangentPredictor().predict(stress_before, tangent_before, grad_du)
-        return stress_before + 0.5 * (s - stress_before), 0.5 * d, ok
-
-
-@pytest.mark.parametrize("predictor", ["tangent", "wrong"])
-def test_warm_start_commits_only_dem_states(reference, tmp_path, predictor):
-    from coupled.run import run_scene
-    from coupled.scene import load_scene
-    from coupled.warm_start import TangentPredictor
-    from data_schema import read_records
-    from studies.cli import packing_provider
-    sc = load_scene(scene(tmp_path, backend="serial"))
-    pred = TangentPredictor() if predictor == "tangent" else WrongPredictor()
-    s = run_scene(sc, tmp_path / "run", packing_provider(log=lambda m: None),
-                  log=lambda m: None, predictor=pred)
-    assert s["completed"] and s["predictor"]["verifications"] >= 1
-    if predictor == "wrong":  # rejected twice in a row: the third step runs without it
-        assert s["predictor"]["rejections"] == s["predictor"]["verifications"] == 2
-    rec = read_records(tmp_path / "run" / "rve_log.h5")
-    r, ref = results(tmp_path / "run"), results(reference)
-    # every committed state is a DEM solve in the log, equal to what the run committed
-    last = rec["committed"] & (rec["step"] == rec["step"].max())
-    order = np.argsort(rec["gauss_point"][last])
-    assert np.array_equal(rec["stress"][last][order], r["field_stress"][-1])
-    assert rec["used_predictor"].any()
-    # a predictor the DEM rejects leaves the pure run's results (the step is redone as a
-    # pure DEM attempt), only slower
-    np.testing.assert_allclose(r["axial_stress"], ref["axial_stress"], rtol=1e-6)
-    import json
-    pure = json.loads((reference / "summary.json").read_text())
-    assert s["dem_solves"] > pure["dem_solves"]
-    from studies.compare import compare
-    rep = compare(reference, tmp_path / "run", tmp_path / "report")
-    assert rep["ok"] is None and rep["verdict"].startswith("NO VERDICT")  # no band given
-    assert rep["max_diff_of_peak"] < 1e-6
-    assert rep["fewer_solves"] < 0  # slower, never wrong
-    text = (tmp_path / "report" / "report.md").read_text()
-    assert "DEM solves per committed (sub)step" in text and (tmp_path / "report" / "report.html").exists()
-
-
-class UnsurePredictor:
-    """Trusted nowhere: the guard must send every point to DEM, as a pure run."""
-
-    def predict(self, stress_before, tangent_before, grad_du):
-        return stress_before, tangent_before, np.zeros(len(grad_du), bool)
-
-
-def test_untrusted_predictor_falls_back_to_pure_dem(reference, tmp_path):
-    from coupled.run import run_scene
-    from coupled.scene import load_scene
-    from studies.cli import packing_provider
-    s = run_scene(load_scene(scene(tmp_path, backend="serial")), tmp_path / "run",
-                  packing_provider(log=lambda m: None), log=lambda m: None,
-                  predictor=UnsurePredictor())
-    assert s["completed"] and s["predictor"]["verifications"] == 0
-    assert_same_numbers(results(tmp_path / "run"), results(reference))
-
-
 def test_sparse_rve_checkpoints_replay_to_the_same_state(dense300):
     """update = incremental with an in-memory checkpoint only every 10 commits: a step cut
     restores the older checkpoint and replays the committed increments since, landing where a

@@ -494,6 +494,7 @@ class Solver:
         best, stall = np.inf, 0   # the stagnation rule's progress count
         best_trial = None
         self._shaped, self._learned_ok = None, True
+        back = None               # (iterate, residual, tangent, x) before a learned correction
         corrections = []          # relative size max|ΔH| / max|H| of each Newton correction
         if self.secant is not None:
             self.secant.reset_trials()
@@ -518,12 +519,20 @@ class Solver:
                            fh, dh)
             if self._converged(res.rf, rd, res.r_abs):
                 return _Outcome(trial, H, fh, ref=res.ref)
-            if self._shaped is not None and self._shaped.any() and len(fh) > 1 and \
-                    fh[-1] > LEARNED_RISE * fh[-2]:
+            if back is not None and self._shaped is not None and self._shaped.any() and \
+                    res.rf > LEARNED_RISE * back[1].rf:
                 # a learned matrix that made the residual rise is not used again in this
-                # attempt: a wrong model costs rounds, never convergence
+                # attempt: the iterate before it is corrected with the solver's own matrix
+                # (a wrong model costs a round, never convergence)
                 self._learned_ok, self._shaped = False, None
                 self.learned_dropped += 1
+                du, (res, tangent_b, x_b) = back[0], back[1:]
+                xs.clear(), fs.clear()
+                K, _ = asm.stiffness(res.geom, self._newton_tangent(tangent_b),
+                                     x_b if (upd and o.pressure_stiffness) else None, p_end)
+                du[asm.free_dofs] += self._solve(K, res.R[asm.free_dofs])
+                back = None
+                continue
             if not np.isfinite(res.rf) or res.rf > o.divergence:
                 return _Outcome(None, H, fh, "diverged")
             # noise-aware stagnation: no progress beyond σ̂ for a while, within the band
@@ -552,6 +561,8 @@ class Solver:
                 self.secant.add_trial(H, resp.stress)
             K, _ = asm.stiffness(res.geom, self._newton_tangent(resp.tangent, resp.stress, H, step),
                                  x_t if (upd and o.pressure_stiffness) else None, p_end)
+            back = ((du.copy(), res, resp.tangent, x_t)
+                    if self._shaped is not None and self._shaped.any() else None)
             delta = self._solve(K, res.R[asm.free_dofs])
             if o.anderson > 0:
                 if o.anderson_restart and len(fh) > 1 and fh[-1] > o.anderson_restart * fh[-2]:
