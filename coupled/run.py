@@ -317,7 +317,7 @@ def solver_options(scene: Scene) -> SolverOptions:
                          max_cuts=sv.max_cuts, anderson=sv.anderson, predictor=sv.predictor,
                          min_jacobian_ratio=sv.min_jacobian_ratio,
                          tangent_floor=sv.tangent_floor, secant=sv.secant,
-                         secant_floor=sv.secant_floor,
+                         secant_floor=sv.secant_floor, secant_mode=sv.secant_mode,
                          noise_every=sv.noise_every if repeatable else 0,
                          noise_k=sv.noise_k, noise_cap=sv.noise_cap,
                          stagnation=sv.stagnation,

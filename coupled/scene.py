@@ -165,6 +165,11 @@ SECTIONS: dict[str, list[Key]] = {
         Key("secant_floor", "float", _SOLVER.secant_floor, "trust a pair only when its secant is at least this "
             "fraction of eq. 9's stiffness along it (softer: the peak, softening or DEM noise; "
             "eq. 9 is kept there)", positive=True, hi=1.0),
+        Key("secant_mode", "str", _SOLVER.secant_mode, "with secant = true: soften along the last "
+            "committed increment, pairs below secant_floor ignored ('committed'), or along "
+            "the current Newton iterate's increment with the committed pair's secant ratio "
+            "clipped to [secant_floor, 1] ('iterate'; a correction that raises the residual "
+            "by > 20 % drops it for the attempt)", choices=("committed", "iterate")),
         Key("noise_every", "int", _SOLVER.noise_every, "noise-aware convergence: measure the DEM map's "
             "residual noise σ̂ at a stalled Newton tail, at most once every k steps (2 extra RVE "
             "rounds and a re-solve, restore updates only), and accept stalled tails within "

@@ -46,6 +46,13 @@ DATASET_SECTIONS = {
             "relative to the symmetric part", lo=0.0, hi=10.0),
         Key("checkpoint_every", "int", 5, "increments between resume checkpoints (0: never)",
             lo=0),
+        Key("fan", "int", 0, "trial increments solved around each path increment from the "
+            "same committed state before it (restored between them): the secant pairs the "
+            "warm start's learned Newton matrix trains on (femxdem train); 0: none",
+            lo=0, hi=20),
+        Key("fan_rel", "float", 0.05, "size of a fan trial's perturbation, relative to the "
+            "increment's |∇Δu| (Newton corrections on the benchmark scene: 1-10 %)",
+            positive=True, hi=1.0),
         Key("diagnostics", "strs", ["void_ratio", "fabric"], "diagnostics stored per record",
             choices=DIAGNOSTIC_FIELDS),
     ],
@@ -163,9 +170,12 @@ def generate(spec, out: Path, log=print) -> dict:
     try:
         for k in range(start, d.increments):
             before = (pool.stress, pool.tangent, pool.diagnostics)
-            response = pool.trial(increments[:, k])
-            rows.on_trial(TrialEvent(k, 0, increments[:, k], response, *before[:2],
-                                     np.full((n, 3), np.nan), before[2]))
+            trials = [*fan_trials(increments[:, k], d.fan, d.fan_rel, d.seed, k),
+                      increments[:, k]]
+            for i, grad in enumerate(trials):     # the path's own increment last: it commits
+                response = pool.trial(grad)
+                rows.on_trial(TrialEvent(k, i, grad, response, *before[:2],
+                                         np.full((n, 3), np.nan), before[2]))
             pool.commit()
             rows.on_commit(CommitEvent(k, pool.diagnostics))
             done = k + 1
@@ -181,6 +191,18 @@ def generate(spec, out: Path, log=print) -> dict:
     shutil.rmtree(ckpt, ignore_errors=True)
     return {"records": rows.rows, "paths": n, "increments": d.increments,
             "seconds": time.perf_counter() - t0}
+
+
+def fan_trials(grad: np.ndarray, fan: int, rel: float, seed: int, k: int) -> list[np.ndarray]:
+    """``fan`` increments around ``grad`` (n,3,3): each point's increment plus a seeded random
+    perturbation of Frobenius size rel·|grad| (the same for any worker count)."""
+    out = []
+    size = np.linalg.norm(grad, axis=(1, 2))
+    for i in range(fan):
+        z = np.random.default_rng([seed, 7, k, i]).normal(size=grad.shape)
+        z *= (rel * size / np.linalg.norm(z, axis=(1, 2)))[:, None, None]
+        out.append(grad + z)
+    return out
 
 
 def _checkpoint(pool, ckpt: Path, done: int, rows: int):

@@ -90,6 +90,27 @@ def test_same_content_for_one_worker(reference, tmp_path):
         assert np.array_equal(a[k], b[k], equal_nan=a[k].dtype.kind == "f"), k
 
 
+def test_a_trial_fan_gives_secant_pairs_and_leaves_the_paths_unchanged(reference, tmp_path):
+    """fan = 2: two restored trials around every increment before the path's own; the
+    committed records are those of the dataset without a fan (restore is exact), and the
+    secant pairs of femxdem train come out of the file (2 + 1 per path and increment)."""
+    p = spec(tmp_path)
+    p.write_text(p.read_text().replace("checkpoint_every = 2", "checkpoint_every = 2\nfan = 2"))
+    r = subprocess.run([EXE, "dataset", str(p), "--out", str(tmp_path / "fan.h5")],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout + r.stderr
+    fan, ref = physics(tmp_path / "fan.h5"), physics(reference)
+    assert len(fan["step"]) == 3 * 5 * 6 and fan["committed"].sum() == 5 * 6
+    c = fan["committed"]
+    for k in ("stress", "tangent", "grad_du", "stress_before", "dem_steps"):
+        assert np.array_equal(fan[k][c], ref[k]), k
+    assert (fan["iteration"][c] == 2).all() and not np.array_equal(fan["grad_du"][~c][0],
+                                                                  fan["grad_du"][c][0])
+    from surrogate import load_pairs
+    pairs = load_pairs(tmp_path / "fan.h5", min_rel=0.0)
+    assert len(pairs) == 3 * 5 * 6
+
+
 def test_killed_generation_resumes_to_the_same_content(reference, tmp_path):
     out = tmp_path / "ds.h5"
     p = subprocess.Popen([EXE, "dataset", str(spec(tmp_path)), "--out", str(out)],

@@ -108,8 +108,8 @@ def axial_loading(height: float, axial_strain: float, n_steps: int,
 
 
 LEARNED_RISE = 1.2
-"""A learned Newton matrix whose correction raised the residual by more than this factor is
-dropped for the rest of the attempt."""
+"""A softened Newton matrix (learned, or the "iterate" secant) whose correction raised the
+residual by more than this factor is dropped for the rest of the attempt."""
 
 
 @dataclass
@@ -161,6 +161,10 @@ class SolverOptions:
     # trial pairs of the current step also soften the matrix (0: only the committed pair;
     # measured on 300-particle RVEs: trial pairs, whose Δσ is mostly DEM noise, cost rounds)
     secant_trials: int = 0
+    # "committed": soften along the last committed increment (pairs below secant_floor left
+    # as eq. 9); "iterate": along the current iterate's increment with the committed pair's
+    # secant ratio, clipped to [secant_floor, 1] (coupled.fem.secant.soften_iterate)
+    secant_mode: str = "committed"
     # noise-aware convergence. A tail is stalled after `stagnation` iterations that improved
     # the best rf by less than σ̂ (0.1·rtol_force until σ̂ is known). At a stalled tail within
     # the cap and above the band of the σ̂ known (or none yet), σ̂ — the residual noise of
@@ -301,13 +305,14 @@ class Solver:
         self.observers = Observers(observers)
         self.newton_matrix = newton_matrix
         self._shaped = None         # points whose current iterate a learned matrix shaped
-        self._learned_ok = True     # the learned matrix may shape this attempt's iterates
+        self._learned_ok = True     # softened matrices may shape this attempt's iterates
+        self._softened = False      # the last correction's matrix was softened (guarded)
         self.learned_dropped = 0    # attempts in which it made the residual rise (dropped)
         self.matrix_history: list[tuple[int, int, int]] = []   # (step, learned, fallback)
         self._step_trials = 0       # trials of the current (sub)step, failed attempts included
         self._step_xyz = None       # its Gauss point coordinates at the start
         self.secant = (SecantPairs(depth=self.opt.secant_trials, floor=self.opt.secant_floor,
-                                   min_rel=self.opt.secant_min_rel)
+                                   min_rel=self.opt.secant_min_rel, mode=self.opt.secant_mode)
                        if self.opt.secant else None)
         self.noise = float("nan")   # σ̂: the pooled measured residual noise (relative)
         self.noise_history: list[tuple[int, float]] = []   # (step, σ̂)
@@ -351,12 +356,14 @@ class Solver:
         """The Newton matrix's tangent: secant-softened (if asked), replaced by a learned
         matrix where one is given and trusted (at an iterate H with its trial stress), and
         floored (if asked); the stress never sees it."""
-        if self.secant is not None:
-            tangent = self.secant.matrix(tangent)
+        if self.secant is not None and self._learned_ok:
+            tangent = self.secant.matrix(tangent, H)
+            self._softened = self.secant.mode == "iterate" and H is not None
         if self.newton_matrix is not None and H is not None and self._learned_ok:
             learned, trusted = self.newton_matrix.matrix(stress, tangent, H)
             tangent = np.where(trusted[:, None, None, None, None], learned, tangent)
             self._shaped = np.asarray(trusted, bool)
+            self._softened = bool(self._shaped.any()) or self._softened
             n = int(self._shaped.sum())
             if self.matrix_history and self.matrix_history[-1][0] == step:
                 _, a, b = self.matrix_history[-1]
@@ -493,7 +500,7 @@ class Solver:
         H = None
         best, stall = np.inf, 0   # the stagnation rule's progress count
         best_trial = None
-        self._shaped, self._learned_ok = None, True
+        self._shaped, self._learned_ok, self._softened = None, True, False
         back = None               # (iterate, residual, tangent, x) before a learned correction
         corrections = []          # relative size max|ΔH| / max|H| of each Newton correction
         if self.secant is not None:
@@ -519,12 +526,11 @@ class Solver:
                            fh, dh)
             if self._converged(res.rf, rd, res.r_abs):
                 return _Outcome(trial, H, fh, ref=res.ref)
-            if back is not None and self._shaped is not None and self._shaped.any() and \
-                    res.rf > LEARNED_RISE * back[1].rf:
-                # a learned matrix that made the residual rise is not used again in this
-                # attempt: the iterate before it is corrected with the solver's own matrix
+            if back is not None and res.rf > LEARNED_RISE * back[1].rf:
+                # a softened (learned or secant) matrix that made the residual rise is not
+                # used again in this attempt: the iterate before it is corrected with eq. 9
                 # (a wrong model costs a round, never convergence)
-                self._learned_ok, self._shaped = False, None
+                self._learned_ok, self._shaped, self._softened = False, None, False
                 self.learned_dropped += 1
                 du, (res, tangent_b, x_b) = back[0], back[1:]
                 xs.clear(), fs.clear()
@@ -561,8 +567,7 @@ class Solver:
                 self.secant.add_trial(H, resp.stress)
             K, _ = asm.stiffness(res.geom, self._newton_tangent(resp.tangent, resp.stress, H, step),
                                  x_t if (upd and o.pressure_stiffness) else None, p_end)
-            back = ((du.copy(), res, resp.tangent, x_t)
-                    if self._shaped is not None and self._shaped.any() else None)
+            back = (du.copy(), res, resp.tangent, x_t) if self._softened else None
             delta = self._solve(K, res.R[asm.free_dofs])
             if o.anderson > 0:
                 if o.anderson_restart and len(fh) > 1 and fh[-1] > o.anderson_restart * fh[-2]:

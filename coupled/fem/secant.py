@@ -57,6 +57,28 @@ def soften_along(D: np.ndarray, s: np.ndarray, y: np.ndarray, floor: float = 0.2
     return D - c[:, None, None, None, None] * np.einsum("nij,nkl->nijkl", Ds, sD)
 
 
+MODES = ("committed", "iterate")
+
+
+def soften_iterate(D: np.ndarray, h: np.ndarray, s: np.ndarray, y: np.ndarray,
+                   floor: float) -> np.ndarray:
+    """D softened along the iterate's increment h by the secant ratio of the point's last
+    committed pair (s, y): D_N = D − (1 − α)(D:h)⊗(h:D)/(h:D:h), α = clip(s:y / s:D:s,
+    floor, 1). Unlike :func:`soften_along`, a ratio below ``floor`` (the peak, softening)
+    is applied at the floor rather than ignored: the solver's rise guard
+    (coupled.fem.newton.LEARNED_RISE) drops a matrix whose correction made things worse."""
+    Ds = np.einsum("nijkl,nkl->nij", D, s)
+    sDs = np.einsum("nij,nij->n", s, Ds)
+    sy = np.einsum("nij,nij->n", s, y)
+    ok = (sDs > 0) & (np.abs(s).reshape(len(s), -1).max(axis=1) > 0)
+    alpha = np.where(ok, np.clip(sy / np.where(ok, sDs, 1.0), floor, 1.0), 1.0)
+    Dh = np.einsum("nijkl,nkl->nij", D, h)
+    hDh = np.einsum("nij,nij->n", h, Dh)
+    good = hDh > 0
+    c = np.where(good, (1.0 - alpha) / np.where(good, hDh, 1.0), 0.0)
+    return D - c[:, None, None, None, None] * np.einsum("nij,nkl->nijkl", Dh, Dh)
+
+
 class SecantPairs:
     """The (s, y) pairs of every Gauss point that shape its Newton matrix.
 
@@ -66,8 +88,12 @@ class SecantPairs:
     them are not used; ``min_rel``: pairs with |s| < min_rel · max|∇Δu| are dropped.
     """
 
-    def __init__(self, depth: int = 0, floor: float = 0.2, min_rel: float = 1e-2):
+    def __init__(self, depth: int = 0, floor: float = 0.2, min_rel: float = 1e-2,
+                 mode: str = "committed"):
+        if mode not in MODES:
+            raise ValueError(f"secant mode must be {'|'.join(MODES)}, got {mode!r}")
         self.depth, self.floor, self.min_rel = int(depth), float(floor), float(min_rel)
+        self.mode = mode
         self.committed = None          # (s (n,3,3), y (n,3,3))
         self.trials = []               # [(H (n,3,3), stress (n,3,3))]
 
@@ -85,8 +111,14 @@ class SecantPairs:
         """A new attempt (after a cut): the trials of a larger increment do not apply."""
         self.trials = []
 
-    def matrix(self, D: np.ndarray) -> np.ndarray:
-        """D softened along the committed increment, then along the step's trial pairs."""
+    def matrix(self, D: np.ndarray, H: np.ndarray | None = None) -> np.ndarray:
+        """D softened along the committed increment, then along the step's trial pairs
+        (mode "committed"); or along the current iterate's increment H with the committed
+        pair's secant ratio (mode "iterate", see :func:`soften_iterate`)."""
+        if self.mode == "iterate":
+            if self.committed is None or H is None:
+                return D
+            return soften_iterate(D, symmetric(H), *self.committed, self.floor)
         scale = max((float(np.abs(H).max()) for H, _ in self.trials[-1:]), default=0.0)
         if self.committed is not None:
             s, y = self.committed
