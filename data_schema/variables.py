@@ -152,7 +152,8 @@ _RVE_SOLVE = [
     _v("committed", (), "bool", "",
        "true if this solve's end state became the committed state of its Gauss point"),
     _v("used_predictor", (), "bool", "",
-       "true if the solve was warm-started from the surrogate predictor"),
+       "true if the warm start's learned Newton matrix shaped the iterate this solve "
+       "evaluated (the DEM answered it as any other)"),
     *_diagnostics("after the solve"),
     *_diagnostics("at the start of the solve (state before)", "_before", state_only=True),
 ]

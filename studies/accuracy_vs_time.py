@@ -6,7 +6,8 @@
 The scene is a drained CTC on a cube with rough platens (``BASE``). Every run changes one knob
 from the base setting — RVE particles (125, 300, 580, 1000, several realizations each, as
 the paper's Fig. 3), DEM steps per unit strain, load-step size, Newton tolerance, mesh, the
-RVE update scheme, the surrogate warm start — and is measured against the reference, the
+RVE update scheme, the warm start (a learned Newton matrix, on or off, with the model file
+named: which data it was trained on is in the file) — and is measured against the reference, the
 finest value of every knob at once (``REFERENCE``):
 
 * curve error: mean |σ_a − σ_a,ref| over the reference's strains, / peak σ_a,ref;
@@ -115,8 +116,8 @@ def run_case(case: Case, out: Path, provide, log) -> Path:
     predictor = None
     if case.surrogate:
         from data_schema import SCHEMA_VERSION
-        from surrogate import Predictor
-        predictor = Predictor.load(case.surrogate)
+        from surrogate import MatrixPredictor
+        predictor = MatrixPredictor.load(case.surrogate)
         predictor.check_schema(SCHEMA_VERSION)
     t0 = time.perf_counter()
     # a folder without a summary is a killed run of this case: start it again

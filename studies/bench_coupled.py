@@ -11,7 +11,8 @@ process, with every setting it depends on given explicitly (independent of the s
 defaults):
 
   1. restore, today's solver: eq. 9 tangent, Anderson 4, extrapolated first iterate;
-  2. + the secant Newton matrix alone;
+  2. + the secant Newton matrix alone (softened along the current iterate by the point's
+     last committed secant ratio, floor 5 % of eq. 9, rise-guarded: coupled/fem/secant.py);
   3. + the noise-aware convergence alone (σ̂ measured at stalled tails, at most once a step;
      stagnation exit after 2 iterations without progress beyond σ̂, within rtol + 2σ̂ and at
      most 2·rtol; noise-regularized Anderson);
@@ -42,11 +43,12 @@ TODAY = {"rve.update": "restore", "parallel.transport": "resident", "solver.seca
          "solver.noise_every": 0, "solver.anderson": 4, "solver.predictor": "extrapolate"}
 NOISE_AWARE = {"solver.noise_every": 1, "solver.stagnation": 2, "solver.noise_k": 2.0,
                "solver.noise_cap": 1.0, "solver.anderson_noise": True}
+SECANT = {"solver.secant": True, "solver.secant_mode": "iterate", "solver.secant_floor": 0.05}
 VARIANTS = [
     ("restore, today's solver", {}),
-    ("restore + secant matrix", {"solver.secant": True}),
+    ("restore + secant along the iterate", SECANT),
     ("restore + noise-aware convergence", NOISE_AWARE),
-    ("restore, new solver (secant + noise-aware)", {"solver.secant": True, **NOISE_AWARE}),
+    ("restore, new solver (iterate secant + noise-aware)", {**SECANT, **NOISE_AWARE}),
     ("incremental, today's solver", {"rve.update": "incremental", "rve.checkpoint_every": 10}),
     ("serialized (authors), today's solver", {"parallel.transport": "serialized"}),
 ]

@@ -13,8 +13,10 @@ resumes). The warm start's folder is named after the model's data hash, so anoth
 runs anew.
 
   1. pure restore, today's solver (eq. 9 matrix, Anderson 4, extrapolated first iterate);
-  2. the improved non-ML solver (noise-aware convergence, studies/bench_coupled.py variant 3);
-  3. the warm start: 2 with the learned Newton matrix wherever the model is trusted.
+  2. the improved non-ML solver (secant along the iterate and noise-aware convergence,
+     studies/bench_coupled.py variant 4);
+  3. the warm start: 2 with the learned Newton matrix wherever the model is trusted (2's
+     secant where it is not).
 
 Printed: rounds per load step, cut steps, DEM steps, worker seconds, wall per load step,
 the ratios to 1 and 2, the learned matrix's use (Gauss-point iterations shaped by it, and
@@ -34,7 +36,7 @@ from coupled.run import run_scene
 from coupled.scene import load_scene
 from data_schema import read_records
 from studies.band import make_band
-from studies.bench_coupled import NOISE_AWARE, TODAY, row, slug
+from studies.bench_coupled import NOISE_AWARE, SECANT, TODAY, VARIANTS, row, slug
 from studies.cli import first_steps, packing_provider, parse_overrides
 
 TARGETS = {"rounds vs 1": 0.5, "DEM steps vs 1": 0.5, "rounds vs 2": 0.8,
@@ -67,10 +69,11 @@ def main(argv=None) -> int:
     provide = packing_provider(log=lambda m: None)
     variants = [
         (1, "pure restore, today's solver", Path(band.members["reference"]), {}, None),
-        (2, "improved non-ML solver (noise-aware)",
-         out / slug("restore + noise-aware convergence"), NOISE_AWARE, None),
-        (3, "warm start: learned Newton matrix (+ noise-aware)",
-         out / f"warm-start-{predictor.data_hash[:8]}", NOISE_AWARE, predictor),
+        (2, "improved non-ML solver (iterate secant + noise-aware)",
+         out / slug(VARIANTS[3][0]), {**SECANT, **NOISE_AWARE}, None),
+        (3, "warm start: learned Newton matrix (+ the same; its secant where unsure)",
+         out / f"warm-start-secant-{predictor.data_hash[:8]}", {**SECANT, **NOISE_AWARE},
+         predictor),
     ]
     rows = []
     for k, name, folder, over, pred in variants:

@@ -154,7 +154,7 @@ def _write_report(pure: dict, surr: dict, out: Path, band=None) -> dict:
         st, n_p = _per_step(pure["log"])
         st2, n_s = _per_step(surr["log"])
         _, used = _per_step(surr["log"], "used_predictor")
-        md += ["", "DEM solves per committed (sub)step:", "", "| step | pure | surrogate-assisted | of which warm-started |",
+        md += ["", "DEM solves per committed (sub)step:", "", "| step | pure | candidate | of which shaped by the learned matrix |",
                "|---|---|---|---|"]
         for i in range(max(len(st), len(st2))):
             md.append(f"| {i} | {n_p[i] if i < len(n_p) else ''} | {n_s[i] if i < len(n_s) else ''} | "
