@@ -263,7 +263,7 @@ class Run:
             "trials_total": self.solver.trials_total,
             "restores": st.restores,
             "predictor": None if self.solver.newton_matrix is None else {
-                "model": getattr(self.solver.newton_matrix, "path", None),
+                "model": self.solver.newton_matrix.path,
                 "learned_points": sum(a for _, a, _ in self.solver.matrix_history),
                 "fallback_points": sum(b for _, _, b in self.solver.matrix_history),
                 "per_step": self.solver.matrix_history},

@@ -191,6 +191,15 @@ def judge(candidate, band: Band) -> tuple[bool, str, list[Distance]]:
     return ok, line, ds
 
 
+def band_line(band: Band) -> str:
+    """One line: the band, its members and how many pairs it is the worst of."""
+    b = band.band
+    return (f"band (worst of {len(band.pairs)} pairs of reference runs: "
+            f"{', '.join(band.members)}): max {100 * b.max_of_peak:.2f} %, mean "
+            f"{100 * b.mean_of_peak:.2f} % of the peak"
+            + ("" if b.eps_q is None else f", ε_q {100 * b.eps_q:.2f} %"))
+
+
 def band_table(band: Band) -> list[str]:
     """Markdown: the members, their pairwise distances, the band and the costs."""
     rows = ["| pair | max |Δσ_a| / peak | mean | ε_q |", "|---|---|---|---|"]

@@ -36,7 +36,7 @@ from pathlib import Path
 
 from coupled.run import run_scene
 from coupled.scene import load_scene
-from studies.band import Band, judge, make_band, run_cost
+from studies.band import Band, band_line, judge, make_band, run_cost
 from studies.cli import parse_overrides, first_steps, packing_provider
 
 TODAY = {"rve.update": "restore", "parallel.transport": "resident", "solver.secant": False,
@@ -126,11 +126,7 @@ def _print(rows, band: Band, a, base) -> None:
               f"{100 * r['mean_of_peak']:.2f} % / "
               f"{eq} | "
               f"{'PASS' if r['within_band'] else 'FAIL'} |")
-    b = band.band
-    print(f"\nband (worst of {len(band.pairs)} pairs of reference runs: "
-          f"{', '.join(band.members)}): max {100 * b.max_of_peak:.2f} %, mean "
-          f"{100 * b.mean_of_peak:.2f} % of the peak"
-          + ("" if b.eps_q is None else f", ε_q {100 * b.eps_q:.2f} %"))
+    print("\n" + band_line(band))
     print(f"scene {a.scene}, first {a.steps} load steps, {base.specimen.elements} elements, "
           f"{base.rve.particles}-particle RVEs, {base.rve.steps_per_strain:g} DEM steps per "
           f"unit strain, backend {base.parallel.backend}")

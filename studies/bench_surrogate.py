@@ -35,7 +35,7 @@ import numpy as np
 from coupled.run import run_scene
 from coupled.scene import load_scene
 from data_schema import read_records
-from studies.band import make_band
+from studies.band import band_line, make_band
 from studies.bench_coupled import NOISE_AWARE, SECANT, TODAY, VARIANTS, row, slug
 from studies.cli import first_steps, packing_provider, parse_overrides
 
@@ -120,11 +120,7 @@ def _print(rows, band, a, base, predictor) -> None:
               f"({r['seconds_per_step'] / r1['seconds_per_step']:.2f}) | {use} | "
               f"{100 * r['max_of_peak']:.2f} / {100 * r['mean_of_peak']:.2f} % / {eq} | "
               f"{'PASS' if r['within_band'] else 'FAIL'} |")
-    b = band.band
-    print(f"\nband (worst of {len(band.pairs)} pairs of reference runs: "
-          f"{', '.join(band.members)}): max {100 * b.max_of_peak:.2f} %, mean "
-          f"{100 * b.mean_of_peak:.2f} % of the peak"
-          + ("" if b.eps_q is None else f", ε_q {100 * b.eps_q:.2f} %"))
+    print("\n" + band_line(band))
     w = rows[2]
     got = {"rounds vs 1": w["rounds"] / r1["rounds"], "DEM steps vs 1": w["dem_steps"] / r1["dem_steps"],
            "rounds vs 2": w["rounds"] / r2["rounds"], "DEM steps vs 2": w["dem_steps"] / r2["dem_steps"],

@@ -31,7 +31,10 @@ class NewtonMatrix(Protocol):
     """A Newton matrix from outside the solver (the learned warm start, ``surrogate``):
     per Gauss point, at an iterate with trial stress (n,3,3), eq. 9 tangent (n,3,3,3,3) and
     increment ∇Δu from the start-of-step state (n,3,3), the matrix D_N (n,3,3,3,3) and where
-    to trust it (n,) bool. The solver keeps its own matrix where it is not trusted."""
+    to trust it (n,) bool. The solver keeps its own matrix where it is not trusted.
+    ``path``: where it came from (the model file), for the run's records."""
+
+    path: str | None
 
     def matrix(self, stress: np.ndarray, tangent: np.ndarray,
                grad_du: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
