@@ -52,6 +52,15 @@ SMALL = {
     "solver.rtol_force": [1e-1, 5e-2, 1e-2],
     "specimen.elements": [[1, 1, 1]],
     "rve.update": ["incremental"],
+    "solver": ["noise-aware", "iterate secant", "new solver"],
+}
+# the solver issue's parts as knobs (studies/bench_coupled.py's variants 2-4)
+SOLVERS = {
+    "noise-aware": {"solver.noise_every": 1},
+    "iterate secant": {"solver.secant": True, "solver.secant_mode": "iterate",
+                       "solver.secant_floor": 0.05},
+    "new solver": {"solver.noise_every": 1, "solver.secant": True,
+                   "solver.secant_mode": "iterate", "solver.secant_floor": 0.05},
 }
 FULL = {
     "rve.steps_per_strain": [1e6], "loading.steps": [48], "solver.rtol_force": [3e-3],
@@ -66,7 +75,8 @@ REFERENCE = {"small": {"rve.particles": 1000, "rve.steps_per_strain": 3e5, "load
                       "solver.rtol_force": 3e-3, "specimen.elements": [2, 2, 4]}}
 SHORT = {"rve.particles": "particles", "rve.steps_per_strain": "DEM steps/strain",
          "loading.steps": "load steps", "solver.rtol_force": "Newton rtol",
-         "specimen.elements": "elements", "rve.update": "update", "surrogate": "surrogate",
+         "specimen.elements": "elements", "rve.update": "update", "surrogate": "warm start",
+         "solver": "solver",
          "reference": "reference", "base": "base"}
 
 
@@ -91,17 +101,19 @@ def cases(full: bool, surrogate: str | None) -> list[Case]:
         for v in values:
             seeds = REALIZATIONS[scale][v] if knob == "rve.particles" else [1]
             for s in seeds:
-                if knob != "rve.particles" and v == BASE[knob]:
+                if knob != "rve.particles" and v == BASE.get(knob):
                     continue
                 if knob == "rve.particles" and v == BASE[knob] and s == 1:
                     continue  # that is the base run
-                over = {knob: v, "rve.seed": s}
+                over = {**SOLVERS[v]} if knob == "solver" else {knob: v, "rve.seed": s}
                 tag = "x".join(map(str, v)) if isinstance(v, list) else f"{v:g}" if \
                     isinstance(v, float) else str(v)
-                out.append(Case(f"{knob.split('.')[1]}-{tag}" + (f"-seed{s}" if s != 1 else ""),
+                out.append(Case(f"{knob.split('.')[-1]}-{tag.replace(' ', '-')}"
+                                + (f"-seed{s}" if s != 1 else ""),
                                 knob, v, over))
-    if surrogate:
-        out.append(Case("surrogate", "surrogate", Path(surrogate).name, {}, surrogate))
+    if surrogate:   # the warm start on top of the new solver (its secant where unsure)
+        out.append(Case("surrogate", "surrogate", Path(surrogate).name,
+                        dict(SOLVERS["new solver"]), surrogate))
     return out
 
 
@@ -207,6 +219,7 @@ def main(argv=None) -> int:
                          seed=c.over.get("rve.seed", 1), wall=m["wall"], total=m["total"],
                          failure=m["summary"].get("failure"),
                          particle_steps=m["particle_steps"], completed=m["completed"],
+                         rounds=m["summary"]["trials_total"],
                          peak_kpa=float(np.max(m["stress"])) / 1e3, **e,
                          **{f"t_{k}": v for k, v in m["breakdown"].items()}))
     spread = realization_spread(rows)
@@ -286,14 +299,15 @@ def settings_table(rows) -> str:
 
 
 def markdown_table(rows) -> str:
-    head = ("| run | knob | value | load-step s | DEM particle-steps | peak σ_a kPa | curve error | "
-            "peak error | ε_q error | DEM s | FEM s | transport s | logging s | other s |")
-    lines = [head, "|" + "---|" * 14]
+    head = ("| run | knob | value | load-step s | Newton rounds | DEM particle-steps | peak σ_a kPa | "
+            "curve error | peak error | ε_q error | DEM s | FEM s | transport s | logging s | "
+            "other s |")
+    lines = [head, "|" + "---|" * 15]
     for r in sorted(rows, key=lambda r: r["wall"]):
         flag = "" if r["completed"] else " (stopped)"
         lines.append(
             f"| {r['label']}{flag} | {r['knob']} | {r['value']} | {r['wall']:.0f} | "
-            f"{r['particle_steps']:.2e} | {r['peak_kpa']:.0f} | {100 * r['curve']:.1f} % | "
+            f"{r['rounds']} | {r['particle_steps']:.2e} | {r['peak_kpa']:.0f} | {100 * r['curve']:.1f} % | "
             f"{100 * r['peak']:.1f} % | {100 * r['eps_q']:.1f} % | {r['t_dem']:.0f} | "
             f"{r['t_fem']:.1f} | {r['t_transport']:.1f} | {r['t_logging']:.1f} | {r['t_other']:.1f} |")
     return "\n".join(lines)
