@@ -28,6 +28,11 @@ def build_parser(prog: str = "femxdem train") -> argparse.ArgumentParser:
                     help="the learned matrix is never softer than this fraction of eq. 9")
     ap.add_argument("--min-rel", type=float, default=1e-2,
                     help="drop secant pairs with |s| below this fraction of |sym ∇Δu|")
+    ap.add_argument("--max-rel", type=float, default=1.0,
+                    help="drop secant pairs with |s| above this multiple of |sym ∇Δu|")
+    ap.add_argument("--min-pressure", type=float, default=0.1,
+                    help="drop pairs whose trial lost its mean pressure below this fraction "
+                    "of the start state's")
     ap.add_argument("--ahead", type=int, default=3,
                     help="pair each trial with at most this many later trials")
     ap.add_argument("--allow-worse", action="store_true",
@@ -47,7 +52,8 @@ def main_train(argv=None) -> int:
                        lr=args.lr, seed=args.seed, val_fraction=args.val_fraction,
                        hidden=tuple(args.hidden), batch_size=args.batch_size,
                        weight_decay=args.weight_decay, rotations=args.rotations,
-                       floor=args.floor, min_rel=args.min_rel, ahead=args.ahead,
+                       floor=args.floor, min_rel=args.min_rel, max_rel=args.max_rel,
+                       ahead=args.ahead, min_pressure=args.min_pressure,
                        allow_worse=args.allow_worse, threads=args.threads)
     except ModelWorse as exc:
         print(f"femxdem train: {exc}", file=sys.stderr)

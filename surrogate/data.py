@@ -8,8 +8,12 @@ committed state, so two trials i < j of that point and step give a secant of the
 
 — what a Newton matrix at iterate i should reproduce (D_N : s ≈ y). Trials are grouped by
 (file, run_id, path_id, gauss_point, step, stress_before): the same point, step and start
-state. Pairs are kept when j − i ≤ ``ahead`` and |s| ≥ ``min_rel``·|sym H_i| (smaller
-secants are the DEM's noise, not its response: measured σ̂ 0.005–0.04 at 1–10 % of |H|).
+state. Pairs are kept when j − i ≤ ``ahead`` and ``min_rel``·|h| ≤ |s| ≤ ``max_rel``·|h|,
+h = sym H_i (smaller secants are the DEM's noise, not its response: measured σ̂ 0.005–0.04
+at 1–10 % of |H|; larger ones are not Newton corrections: a divergent trial, another
+attempt), and the state at i kept at least ``min_pressure`` of the start state's mean
+pressure (measured: trials at p = 3 Pa, an RVE that lost its contacts, gave secants 10⁶×
+the typical and dominated the loss).
 Every row is a solve from its start state, the committed ones included (a coupled log marks
 the trial that committed; a dataset's committed row is the path's increment). A committed
 row also gives the pair (committed increment, stress change) of the step it ends — the
@@ -95,7 +99,8 @@ def _norm(x: np.ndarray) -> np.ndarray:
     return np.linalg.norm(to_mandel(x), axis=-1)
 
 
-def load_pairs(paths, *, min_rel: float = 1e-2, ahead: int = 3) -> SecantPairs:
+def load_pairs(paths, *, min_rel: float = 1e-2, max_rel: float = 1.0, ahead: int = 3,
+               min_pressure: float = 0.1) -> SecantPairs:
     """The secant pairs of one or more rve_solve files (see the module docstring).
 
     ``data_hash`` is the sha256 of the selected pairs, file after file (not of file names
@@ -111,10 +116,11 @@ def load_pairs(paths, *, min_rel: float = 1e-2, ahead: int = 3) -> SecantPairs:
     if ahead < 1:
         raise ValueError(f"ahead must be >= 1, got {ahead}")
     versions = [check_file(p) for p in paths]
-    h = hashlib.sha256(f"femxdem secant pairs v1 min_rel={min_rel} ahead={ahead}".encode())
+    h = hashlib.sha256(f"femxdem secant pairs v2 min_rel={min_rel} max_rel={max_rel} "
+                       f"ahead={ahead} min_pressure={min_pressure}".encode())
     out = {k: [] for k in ("i", "j", "prev")}
     cols, groups, offset = [], [], 0
-    counts = dict(trials=0, pairs=0, dropped_small=0, dropped_pressure=0)
+    counts = dict(trials=0, pairs=0, dropped_small=0, dropped_large=0, dropped_pressure=0)
     for path in paths:
         r = S.read_records(path, list(VARIABLES))
         point = np.array([f"{a}\x00{b}\x00{c}" for a, b, c in
@@ -130,16 +136,21 @@ def load_pairs(paths, *, min_rel: float = 1e-2, ahead: int = 3) -> SecantPairs:
         counts["trials"] += len(point)
         ii, jj, pp = [], [], []
         p = -np.trace(r["stress"], axis1=1, axis2=2) / 3.0
+        p0 = -np.trace(r["stress_before"], axis1=1, axis2=2) / 3.0
         size = _norm(r["grad_du"])
         for (pt, _, st), rows in trials.items():
             prev = ended.get((pt, st), -1)
             for a, i in enumerate(rows):
                 for j in rows[a + 1:a + 1 + ahead]:
-                    if p[i] <= 0 or size[i] <= 0:
+                    if p[i] <= max(0.0, min_pressure * p0[i]) or size[i] <= 0:
                         counts["dropped_pressure"] += 1
                         continue
-                    if _norm(r["grad_du"][j] - r["grad_du"][i]) < min_rel * size[i]:
+                    ds = _norm(r["grad_du"][j] - r["grad_du"][i])
+                    if ds < min_rel * size[i]:
                         counts["dropped_small"] += 1
+                        continue
+                    if ds > max_rel * size[i]:
+                        counts["dropped_large"] += 1
                         continue
                     ii.append(i), jj.append(j), pp.append(prev)
         ii, jj, pp = (np.asarray(a, np.int64) for a in (ii, jj, pp))

@@ -234,7 +234,8 @@ def validation_table(predictor: MatrixPredictor, pairs: SecantPairs) -> dict:
 def train(paths, out, *, members: int = 5, epochs: int = 300, lr: float = 3e-3,
           seed: int = 0, val_fraction: float = 0.2, hidden=(64, 64), batch_size: int = 512,
           weight_decay: float = 0.0, rotations: int = 2, floor: float = 0.05,
-          min_rel: float = 1e-2, ahead: int = 3, allow_worse: bool = False,
+          min_rel: float = 1e-2, max_rel: float = 1.0, ahead: int = 3,
+          min_pressure: float = 0.1, allow_worse: bool = False,
           threads: int = 1, log=print) -> TrainReport:
     """Train on the secant pairs of rve_solve files ``paths``; write ``out`` (model file),
     ``<out>_curves.png`` and ``<out>_metrics.json``.
@@ -255,7 +256,8 @@ def train(paths, out, *, members: int = 5, epochs: int = 300, lr: float = 3e-3,
             raise ValueError(f"{name} = {value!r}: must be {allowed}")
     check_inputs(paths)
     t0 = time.perf_counter()
-    pairs = load_pairs(paths, min_rel=min_rel, ahead=ahead)
+    pairs = load_pairs(paths, min_rel=min_rel, max_rel=max_rel, ahead=ahead,
+                       min_pressure=min_pressure)
     tr, va = split_by_group(pairs.groups, val_fraction, seed)
     train_pairs, val_pairs = pairs.select(tr), pairs.select(va)
     rng = np.random.default_rng([int(seed), 7])
@@ -267,15 +269,18 @@ def train(paths, out, *, members: int = 5, epochs: int = 300, lr: float = 3e-3,
     parts = [_tensors(c, x_mean, x_std) for c in copies]
     t_tr = _Tensors(*(torch.cat([getattr(p, f) for p in parts]) for f in ("z", "D", "h", "s", "y")))
     t_va = _tensors(val_pairs, x_mean, x_std)
-    log(f"training data: {len(pairs)} secant pairs ({pairs.counts['trials']} trials; "
-        f"{pairs.counts['dropped_small']} pairs below min_rel {min_rel} dropped) from "
+    c = pairs.counts
+    log(f"training data: {len(pairs)} secant pairs ({c['trials']} trials; dropped: "
+        f"{c['dropped_small']} below min_rel {min_rel}, {c['dropped_large']} above max_rel "
+        f"{max_rel}, {c['dropped_pressure']} at p below {min_pressure} of the start) from "
         f"{len(pairs.files)} file(s), schema {pairs.schema_version}, hash {pairs.data_hash[:12]}")
     log(f"split by Gauss point (seed {seed}): train {int(tr.sum())} pairs / "
         f"{len(np.unique(pairs.groups[tr]))} points (x{rotations + 1} with rotated copies), "
         f"validation {int(va.sum())} pairs / {len(np.unique(pairs.groups[va]))} points")
     settings = dict(members=members, epochs=epochs, lr=lr, seed=seed, val_fraction=val_fraction,
                     hidden=list(hidden), batch_size=batch_size, weight_decay=weight_decay,
-                    rotations=rotations, floor=floor, min_rel=min_rel, ahead=ahead,
+                    rotations=rotations, floor=floor, min_rel=min_rel, max_rel=max_rel,
+                    ahead=ahead, min_pressure=min_pressure,
                     threads=threads)
     with _deterministic(threads):
         net = Ensemble(F.N_INPUTS, N_OUTPUTS, members, hidden, "silu", seed).double()
