@@ -95,8 +95,9 @@ def main(argv=None) -> int:
 
 
 def rounds_per_substep(folder) -> np.ndarray:
-    """RVE rounds of every committed (sub)step (failed attempts and noise probes included),
-    from the solve log: the number of distinct trials logged for it."""
+    """RVE rounds of every committed (sub)step as the solve log holds them (failed attempts
+    and noise probes included): the number of distinct trials logged for it. The table's
+    rounds are summary.json's trials_total, which counts every round the solver asked for."""
     r = read_records(Path(folder) / "rve_log.h5", ["step", "iteration", "committed"])
     trials = ~np.asarray(r["committed"], bool)
     steps, it = np.asarray(r["step"])[trials], np.asarray(r["iteration"])[trials]
@@ -148,7 +149,7 @@ def plot_rounds(rows, path) -> None:
         ax.plot(np.arange(1, len(n) + 1) + (i - 1) * 0.08, n, "o-", label=
                 f"{r['variant']} ({int(n.sum())} rounds)")
     ax.set_xlabel("committed (sub)step")
-    ax.set_ylabel("RVE rounds (failed attempts, noise probes included)")
+    ax.set_ylabel("RVE rounds in the solve log")
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
