@@ -356,11 +356,15 @@ class Solver:
         """The Newton matrix's tangent: secant-softened (if asked), replaced by a learned
         matrix where one is given and trusted (at an iterate H with its trial stress), and
         floored (if asked); the stress never sees it."""
+        self._softened = False
+        eq9 = tangent
         if self.secant is not None and self._learned_ok:
             tangent = self.secant.matrix(tangent, H)
             self._softened = self.secant.mode == "iterate" and H is not None
         if self.newton_matrix is not None and H is not None and self._learned_ok:
-            learned, trusted = self.newton_matrix.matrix(stress, tangent, H)
+            # the model's input is the eq. 9 tangent it was trained on; the secant (if any)
+            # is the fall-back where it is not trusted
+            learned, trusted = self.newton_matrix.matrix(stress, eq9, H)
             tangent = np.where(trusted[:, None, None, None, None], learned, tangent)
             self._shaped = np.asarray(trusted, bool)
             self._softened = bool(self._shaped.any()) or self._softened
