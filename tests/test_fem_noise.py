@@ -94,6 +94,16 @@ def test_noise_estimate_is_repeatable_and_restores_the_converged_state():
     assert [r.nominal_axial_stress for r in ra] == [r.nominal_axial_stress for r in rb]
 
 
+def test_a_restart_keeps_the_measured_noise():
+    """load_state(state()) gives back σ̂ (a resumed run's band is the uninterrupted one's)."""
+    a, spec = _solver(noise_every=1)
+    _load(a, spec, 2)
+    assert np.isfinite(a.noise)
+    b, _ = _solver(noise_every=1)
+    b.load_state(a.state())
+    assert b.noise == a.noise and b.noise_history == a.noise_history
+
+
 def test_secant_softening_is_positive_definite_and_meets_the_secant():
     rng = np.random.default_rng(3)
     n = 5

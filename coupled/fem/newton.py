@@ -701,9 +701,9 @@ class Solver:
                         for d in json.loads(str(st["records"]))]
         if "noise_history" in st and len(st["noise_history"]):
             self.noise_history = [(int(a), float(b)) for a, b in st["noise_history"]]
+            self.noise = self._pooled_noise()
         if "matrix_history" in st and len(st["matrix_history"]):
             self.matrix_history = [tuple(int(v) for v in row) for row in st["matrix_history"]]
-            self.noise = self._pooled_noise()
         if self.secant is not None:
             self.secant.load_state(st)
 
