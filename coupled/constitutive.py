@@ -14,8 +14,8 @@ Semantics (one load step, Guo & Zhao 2016 section 2, Fig. 1):
 * ``commit()`` makes the last trial the committed state (after Newton converged).
 
 :class:`Material` adds the optional parts a run uses, each with a no-op default, so that
-the run loop never probes its material: ``plan_diagnostics``, ``save_states`` / ``reload_states`` (restart checkpoints), ``stats``
-and ``close``.
+the run loop never probes its material: ``plan_diagnostics``, ``save_states`` /
+``reload_states`` (restart checkpoints), ``stats`` and ``close``.
 """
 from __future__ import annotations
 
@@ -44,8 +44,9 @@ class Response:
     """Stress and tangent at every Gauss point at the end of a trial increment.
 
     ``solves``: the DEM solves behind it, by Gauss point (only the points solved this round;
-    empty for analytic materials). ``used_predictor``: (n,) points whose round a predictor
-    shaped (the solve log stores it); None when no predictor was involved.
+    empty for analytic materials). ``used_predictor``: (n,) points whose iterate the warm
+    start's learned Newton matrix shaped (the solver sets it; the solve log stores it);
+    None when no learned matrix was involved.
     """
 
     stress: np.ndarray   # (n, 3, 3) Cauchy stress, Pa, tension positive
@@ -73,7 +74,6 @@ class MaterialStats:
     dem_wall: float = 0.0      # the busiest worker's DEM stepping seconds, summed over rounds
     restores: int = 0          # RVE restores to the start-of-step state
     workers: int = 0
-    predictor: dict | None = None   # a warm start's own counters
 
     @property
     def transport(self) -> float:

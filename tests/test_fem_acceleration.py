@@ -104,6 +104,6 @@ def test_a_wrong_newton_matrix_costs_iterations_never_the_answer():
     assert abs(a - b) < 1e-5 * abs(a)
     # the same equilibrium state at every Gauss point, within the tolerance
     np.testing.assert_allclose(wrong.model.stress, eq9.model.stress, rtol=0, atol=1e-4 * P0)
-    assert wrong.learned_dropped > 0
+    assert wrong.softened_dropped > 0
     hist = wrong.matrix_history
     assert sum(b for _, _, b in hist) > 0 and sum(a for _, a, _ in hist) > 0

@@ -107,7 +107,7 @@ def axial_loading(height: float, axial_strain: float, n_steps: int,
     return [Increment(dw, pressure) for _ in range(int(n_steps))]
 
 
-LEARNED_RISE = 1.2
+SOFTENED_RISE = 1.2
 """A softened Newton matrix (learned, or the "iterate" secant) whose correction raised the
 residual by more than this factor is dropped for the rest of the attempt."""
 
@@ -305,9 +305,9 @@ class Solver:
         self.observers = Observers(observers)
         self.newton_matrix = newton_matrix
         self._shaped = None         # points whose current iterate a learned matrix shaped
-        self._learned_ok = True     # softened matrices may shape this attempt's iterates
+        self._soften_ok = True     # softened matrices may shape this attempt's iterates
         self._softened = False      # the last correction's matrix was softened (guarded)
-        self.learned_dropped = 0    # attempts in which it made the residual rise (dropped)
+        self.softened_dropped = 0   # attempts in which one made the residual rise (dropped)
         self.matrix_history: list[tuple[int, int, int]] = []   # (step, learned, fallback)
         self._step_trials = 0       # trials of the current (sub)step, failed attempts included
         self._step_xyz = None       # its Gauss point coordinates at the start
@@ -358,10 +358,10 @@ class Solver:
         floored (if asked); the stress never sees it."""
         self._softened = False
         eq9 = tangent
-        if self.secant is not None and self._learned_ok:
+        if self.secant is not None and self._soften_ok:
             tangent = self.secant.matrix(tangent, H)
             self._softened = self.secant.mode == "iterate" and H is not None
-        if self.newton_matrix is not None and H is not None and self._learned_ok:
+        if self.newton_matrix is not None and H is not None and self._soften_ok:
             # the model's input is the eq. 9 tangent it was trained on; the secant (if any)
             # is the fall-back where it is not trusted
             learned, trusted = self.newton_matrix.matrix(stress, eq9, H)
@@ -504,8 +504,8 @@ class Solver:
         H = None
         best, stall = np.inf, 0   # the stagnation rule's progress count
         best_trial = None
-        self._shaped, self._learned_ok, self._softened = None, True, False
-        back = None               # (iterate, residual, tangent, x) before a learned correction
+        self._shaped, self._soften_ok, self._softened = None, True, False
+        back = None               # (iterate, residual, tangent, x) before a softened correction
         corrections = []          # relative size max|ΔH| / max|H| of each Newton correction
         if self.secant is not None:
             self.secant.reset_trials()
@@ -530,12 +530,12 @@ class Solver:
                            fh, dh)
             if self._converged(res.rf, rd, res.r_abs):
                 return _Outcome(trial, H, fh, ref=res.ref)
-            if back is not None and res.rf > LEARNED_RISE * back[1].rf:
+            if back is not None and res.rf > SOFTENED_RISE * back[1].rf:
                 # a softened (learned or secant) matrix that made the residual rise is not
                 # used again in this attempt: the iterate before it is corrected with eq. 9
                 # (a wrong model costs a round, never convergence)
-                self._learned_ok, self._shaped, self._softened = False, None, False
-                self.learned_dropped += 1
+                self._soften_ok, self._shaped, self._softened = False, None, False
+                self.softened_dropped += 1
                 du, (res, tangent_b, x_b) = back[0], back[1:]
                 xs.clear(), fs.clear()
                 K, _ = asm.stiffness(res.geom, self._newton_tangent(tangent_b),

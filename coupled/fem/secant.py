@@ -40,24 +40,35 @@ class NewtonMatrix(Protocol):
                grad_du: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
 
 
+def _secant_ratio(D: np.ndarray, s: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(s:y / s:D:s, whether it is defined: s:D:s > 0) per point."""
+    sDs = np.einsum("nij,nij->n", s, np.einsum("nijkl,nkl->nij", D, s))
+    ok = sDs > 0
+    return np.einsum("nij,nij->n", s, y) / np.where(ok, sDs, 1.0), ok
+
+
+def _soften(D: np.ndarray, v: np.ndarray, alpha: np.ndarray) -> np.ndarray:
+    """D − (1 − α)(D:v)⊗(v:D)/(v:D:v) per point (D where v:D:v <= 0): the stiffness along v
+    scaled by α, D unchanged on the directions D-orthogonal to v."""
+    Dv = np.einsum("nijkl,nkl->nij", D, v)
+    vD = np.einsum("nij,nijkl->nkl", v, D)
+    vDv = np.einsum("nij,nij->n", v, Dv)
+    ok = vDv > 0
+    c = np.where(ok, (1.0 - alpha) / np.where(ok, vDv, 1.0), 0.0)
+    return D - c[:, None, None, None, None] * np.einsum("nij,nkl->nijkl", Dv, vD)
+
+
 def soften_along(D: np.ndarray, s: np.ndarray, y: np.ndarray, floor: float = 0.2,
                  valid: np.ndarray | None = None) -> np.ndarray:
     """One rank-one secant correction per point (see the module docstring).
 
     D (n,3,3,3,3); s, y (n,3,3) (s symmetric); ``valid`` (n,) the points to correct.
     """
-    Ds = np.einsum("nijkl,nkl->nij", D, s)
-    sD = np.einsum("nij,nijkl->nkl", s, D)
-    sDs = np.einsum("nij,nij->n", s, Ds)
-    sy = np.einsum("nij,nij->n", s, y)
-    ok = sDs > 0
+    ratio, ok = _secant_ratio(D, s, y)
     if valid is not None:
         ok &= valid
-    ratio = sy / np.where(ok, sDs, 1.0)
     ok &= ratio >= floor            # softening or noise: not a secant to trust
-    alpha = np.where(ok, np.minimum(ratio, 1.0), 1.0)
-    c = np.where(ok, (1.0 - alpha) / np.where(ok, sDs, 1.0), 0.0)
-    return D - c[:, None, None, None, None] * np.einsum("nij,nkl->nijkl", Ds, sD)
+    return _soften(D, s, np.where(ok, np.minimum(ratio, 1.0), 1.0))
 
 
 MODES = ("committed", "iterate")
@@ -69,17 +80,10 @@ def soften_iterate(D: np.ndarray, h: np.ndarray, s: np.ndarray, y: np.ndarray,
     committed pair (s, y): D_N = D − (1 − α)(D:h)⊗(h:D)/(h:D:h), α = clip(s:y / s:D:s,
     floor, 1). Unlike :func:`soften_along`, a ratio below ``floor`` (the peak, softening)
     is applied at the floor rather than ignored: the solver's rise guard
-    (coupled.fem.newton.LEARNED_RISE) drops a matrix whose correction made things worse."""
-    Ds = np.einsum("nijkl,nkl->nij", D, s)
-    sDs = np.einsum("nij,nij->n", s, Ds)
-    sy = np.einsum("nij,nij->n", s, y)
-    ok = (sDs > 0) & (np.abs(s).reshape(len(s), -1).max(axis=1) > 0)
-    alpha = np.where(ok, np.clip(sy / np.where(ok, sDs, 1.0), floor, 1.0), 1.0)
-    Dh = np.einsum("nijkl,nkl->nij", D, h)
-    hDh = np.einsum("nij,nij->n", h, Dh)
-    good = hDh > 0
-    c = np.where(good, (1.0 - alpha) / np.where(good, hDh, 1.0), 0.0)
-    return D - c[:, None, None, None, None] * np.einsum("nij,nkl->nijkl", Dh, Dh)
+    (coupled.fem.newton.SOFTENED_RISE) drops a matrix whose correction made things worse."""
+    ratio, ok = _secant_ratio(D, s, y)
+    ok &= np.abs(s).reshape(len(s), -1).max(axis=1) > 0
+    return _soften(D, h, np.where(ok, np.clip(ratio, floor, 1.0), 1.0))
 
 
 class SecantPairs:

@@ -236,25 +236,20 @@ class RVEPool(Material):
         return self._diagnostics
 
     # -- constitutive interface
-    def trial(self, grad_du: np.ndarray, points=None, used_predictor=None) -> Response:
-        """Every point's response to its ∇Δu; with ``points`` only those are solved (the
-        others answer with their committed state; a commit needs a trial of all points).
-        ``used_predictor`` (n,) marks the points whose round a predictor shaped (logged)."""
+    def trial(self, grad_du: np.ndarray) -> Response:
+        """Every point's response to its ∇Δu."""
         grad_du = np.asarray(grad_du, float)
         n = self.n_points
         if grad_du.shape != (n, 3, 3):
             raise ValueError(f"grad_du must have shape ({n}, 3, 3), got {grad_du.shape}")
-        if points is not None and self.transport.name != "resident":
-            raise ValueError("trials of some points only need resident RVEs")
-        chosen = range(n) if points is None else sorted(set(int(g) for g in points))
         scale = float(np.abs(grad_du).max())  # a cut step shrinks it: then restore
-        res = self.transport.trial({g: grad_du[g] for g in chosen}, scale)
+        res = self.transport.trial({g: grad_du[g] for g in range(n)}, scale)
         self.timing.count(res.values())
         stress, tangent = self._stress.copy(), self._tangent.copy()
         for g, r in res.items():
             stress[g], tangent[g] = r.stress, r.tangent
-        self._last_trial = (grad_du, stress, tangent)  # commits only after a full one
-        return Response(stress, tangent, solves=res, used_predictor=used_predictor)
+        self._last_trial = (grad_du, stress, tangent)
+        return Response(stress, tangent, solves=res)
 
     def commit(self) -> None:
         if self._last_trial is None:
