@@ -81,11 +81,9 @@ def main(argv=None) -> int:
             print(f"== {k}. {name}", flush=True)
             run_scene(load_scene(a.scene, {**common, **over}), folder, provide, overwrite=True,
                       predictor=pred, log=lambda m: say(m) if m.startswith("step") else None)
-        r = row(k, name, folder, band)
-        r["worker_seconds"] = json.loads((folder / "summary.json").read_text())[
-            "time_breakdown"]["dem"]
-        r["predictor"] = json.loads((folder / "summary.json").read_text()).get("predictor")
-        rows.append(r)
+        summary = json.loads((folder / "summary.json").read_text())
+        rows.append({**row(k, name, folder, band), "predictor": summary.get("predictor"),
+                     "worker_seconds": summary["time_breakdown"]["dem"]})
     _print(rows, band, a, base, predictor)
     plot_rounds(rows, out / "rounds_per_step.png")
     print(f"\nwrote {out / 'rounds_per_step.png'}")

@@ -137,8 +137,14 @@ class _Tensors:
     y: torch.Tensor      # Mandel stress change / (p |h|) (n, 6)
 
 
-def _tensors(pairs: SecantPairs, x_mean, x_std) -> _Tensors:
-    x, D, h, p = F.encode_state(pairs.stress, pairs.tangent, pairs.grad_du)
+def _encode(pairs: SecantPairs):
+    """F.encode_state of the pairs' states: (x, D, h, p)."""
+    return F.encode_state(pairs.stress, pairs.tangent, pairs.grad_du)
+
+
+def _tensors(pairs: SecantPairs, encoded, x_mean, x_std) -> _Tensors:
+    """The training tensors of ``pairs``, whose states ``_encode`` gave ``encoded``."""
+    x, D, h, p = encoded
     # in units of p·|h|: a pair's weight grows with its secant's size (small secants are
     # mostly the DEM's noise), as in the validation measure Σ|D_N:s − y|² / Σ|y|²
     nh = np.linalg.norm(h, axis=1)
@@ -263,12 +269,13 @@ def train(paths, out, *, members: int = 5, epochs: int = 300, lr: float = 3e-3,
     rng = np.random.default_rng([int(seed), 7])
     copies = [train_pairs] + [rotated(train_pairs, random_rotations(len(train_pairs), rng))
                               for _ in range(int(rotations))]
-    x_tr = np.concatenate([F.encode_state(c.stress, c.tangent, c.grad_du)[0] for c in copies])
+    encoded = [_encode(c) for c in copies]
+    x_tr = np.concatenate([e[0] for e in encoded])
     x_mean, x_std = x_tr.mean(axis=0), x_tr.std(axis=0)
     x_std = np.where(x_std > 1e-12 * np.maximum(1.0, np.abs(x_mean)), x_std, 1.0)
-    parts = [_tensors(c, x_mean, x_std) for c in copies]
+    parts = [_tensors(c, e, x_mean, x_std) for c, e in zip(copies, encoded)]
     t_tr = _Tensors(*(torch.cat([getattr(p, f) for p in parts]) for f in ("z", "D", "h", "s", "y")))
-    t_va = _tensors(val_pairs, x_mean, x_std)
+    t_va = _tensors(val_pairs, _encode(val_pairs), x_mean, x_std)
     c = pairs.counts
     log(f"training data: {len(pairs)} secant pairs ({c['trials']} trials; dropped: "
         f"{c['dropped_small']} below min_rel {min_rel}, {c['dropped_large']} above max_rel "
