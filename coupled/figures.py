@@ -24,6 +24,14 @@ def _mpl():
     return plt
 
 
+def save_figure(fig, path, dpi: int = 120) -> None:
+    """``fig`` as a PNG at ``path`` (named in any OSError, e.g. a full disk), then closed."""
+    from data_schema import writing
+    with writing(path):
+        fig.savefig(path, dpi=dpi)
+    _mpl().close(fig)
+
+
 def colour_ticks(lo: float, hi: float, n: int = 5) -> tuple[np.ndarray, list[str]]:
     """About ``n`` round ticks in [lo, hi] and labels that tell them apart.
 
@@ -80,8 +88,7 @@ def stress_strain_figure(ds, path: Path, title: str = ""):
         a.legend(fontsize=8)
     a1.set_title(title, fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path, dpi=120)
 
 
 def _grid(spec, x, point_data):
@@ -145,8 +152,7 @@ def contour_figure(spec, x, nodal: np.ndarray, name: str, label: str, path: Path
     colorbar(fig, ScalarMappable(Normalize(*clim), cmap), list(axes[0]), label, shrink=0.7)
     if title:
         fig.suptitle(title, fontsize=10)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    save_figure(fig, path, dpi=100)
 
 
 def _strain_at(ds, step: int) -> float:

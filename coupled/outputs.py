@@ -26,7 +26,7 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from data_schema import results_dataset
+from data_schema import results_dataset, writing
 from data_schema.invariants import (deviatoric_strain, deviatoric_stress, mean_stress,
                                     volumetric_strain)
 
@@ -77,7 +77,8 @@ def write_pvd(path: Path, files: list[tuple[float, str]]) -> None:
               for t, f in files]
     lines += ["  </Collection>", "</VTKFile>", ""]
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text("\n".join(lines))
+    with writing(tmp):
+        tmp.write_text("\n".join(lines))
     os.replace(tmp, path)
 
 
@@ -106,7 +107,8 @@ class RunOutputs:
 
     # -- state for restarts
     def save_state(self, folder: Path):
-        with open(folder / "outputs.pkl", "wb") as f:
+        path = folder / "outputs.pkl"
+        with writing(path), open(path, "wb") as f:
             pickle.dump((self.steps, self.tracked_hist, self.snapshots, self.tracked,
                          self.volume0), f)
 
@@ -167,7 +169,8 @@ class RunOutputs:
             pd[name] = nodal[:, 0] if flat.shape[1] == 1 else nodal
             mean = flat.reshape(self.spec.n_elements, 8, -1).mean(axis=1)
             cd[name] = mean[:, 0] if flat.shape[1] == 1 else mean
-        write_vtk(folder / vtu_name(step), self.spec, solver.x, pd, cd)
+        with writing(folder / vtu_name(step)):
+            write_vtk(folder / vtu_name(step), self.spec, solver.x, pd, cd)
         # every step written so far (after a resume: those of the checkpoint, then the new)
         write_pvd(folder / PVD_NAME, [(sn[0], vtu_name(sn[0])) for sn in self.snapshots])
 
@@ -190,7 +193,8 @@ class RunOutputs:
 
     def write_results(self):
         tmp = self.out / "results.nc.tmp"
-        self.dataset().to_netcdf(tmp, engine="h5netcdf")
+        with writing(tmp):
+            self.dataset().to_netcdf(tmp, engine="h5netcdf")
         tmp.replace(self.out / "results.nc")
 
     def finish(self, solver, model):

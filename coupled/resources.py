@@ -56,8 +56,8 @@ class ResourceEstimate:
     memory_per_worker: float   # bytes of one worker process (the master for serial)
     memory_total: float        # bytes of every process on this machine
     memory_available: float | None   # MemAvailable of this machine, None if unknown
-    dem_steps_per_solve: int   # ns of one RVE solve at the axial increment
-    seconds_per_step: float
+    dem_steps_per_solve: int   # ns of one RVE solve at the (largest) axial increment
+    seconds_per_step: float    # a load step of the largest increment
     seconds_total: float
     load_steps: int
 
@@ -112,12 +112,14 @@ def estimate_resources(scene, workers: int | None = None) -> ResourceEstimate:
         total = master + per_worker * _workers_on_this_machine(backend, n_workers)
     ns = dem_steps_per_solve(scene) if dem else 0
     per_step = _seconds_per_step(scene, n_rve, n_workers, ns) if dem else 0.0
+    schedule = scene.load_schedule   # graded steps are cheaper: ns scales with the increment
+    seconds = sum(_seconds_per_step(scene, n_rve, n_workers, dem_steps_per_solve(scene, s))
+                  for s in schedule) if dem else 0.0
     return ResourceEstimate(
         elements=n_el, rves=n_rve, particles=n_par, workers=n_workers if dem else 0,
         backend=backend, memory_per_worker=per_worker, memory_total=total,
         memory_available=available_memory(), dem_steps_per_solve=ns,
-        seconds_per_step=per_step, seconds_total=per_step * scene.loading.steps,
-        load_steps=scene.loading.steps)
+        seconds_per_step=per_step, seconds_total=seconds, load_steps=len(schedule))
 
 
 def element_count(shape: str, elements) -> int:
@@ -168,10 +170,12 @@ def dem_steps_per_second(particles: int) -> float:
     return r0 * (n0 / particles) ** alpha
 
 
-def dem_steps_per_solve(scene) -> int:
+def dem_steps_per_solve(scene, increment: float | None = None) -> int:
     """ns = max(min_steps, ceil(steps_per_strain * max|grad du|)) at the axial increment
-    (the largest component of a homogeneous step; a band's is larger, the rest smaller)."""
-    increment = scene.loading.axial_strain / scene.loading.steps
+    (the largest component of a homogeneous step; a band's is larger, the rest smaller):
+    of the load step ``increment`` (|ε_a|), by default the scene's largest (the uniform one)."""
+    if increment is None:
+        increment = max(scene.load_schedule)
     return max(int(scene.rve.min_steps), math.ceil(scene.rve.steps_per_strain * increment))
 
 

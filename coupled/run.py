@@ -21,6 +21,8 @@ from typing import Callable
 
 import numpy as np
 
+from data_schema import writing
+
 from .fem import (LinearElastic, Solver, SolverOptions, axial_loading, cube_mesh,
                   cylinder_mesh, platen_bc)
 from .outputs import RunOutputs
@@ -176,8 +178,11 @@ class Run:
         sc = self.scene
         ld = sc.loading
         sign = -1.0 if ld.test == "cte" else 1.0
-        increments = axial_loading(self.spec.height, sign * ld.axial_strain, ld.steps,
-                                   pressure=ld.confining)
+        # the scene's load steps (uniform, graded or listed): a pure function of [loading],
+        # so a resumed run continues the same schedule at increments[step_count:]
+        increments = axial_loading(self.spec.height, sign * ld.axial_strain,
+                                   pressure=ld.confining, **sc.schedule)
+        n_load = len(increments)     # == sc.load_steps
         self.first_step = self.solver.step_count + 1
         if not self.resume:
             self.outputs.initial(self.solver, self.model)
@@ -198,13 +203,13 @@ class Run:
             if rec is None:
                 break
             t1 = time.perf_counter()
-            self._progress(rec, ld.steps, t_loop)
+            self._progress(rec, n_load, t_loop)
             self._warn_noise_floor()
             self.outputs.step(rec, self.solver, self.model,
-                              final=rec.step == ld.steps and rec.completes_step)
+                              final=rec.step == n_load and rec.completes_step)
             k = sc.outputs.checkpoint_every
             # the last step too: its RVE states are what a report's force chains show
-            if rec.completes_step and k and (rec.step % k == 0 or rec.step == ld.steps):
+            if rec.completes_step and k and (rec.step % k == 0 or rec.step == n_load):
                 self._checkpoint()
             self._plan_step()
             t_out += time.perf_counter() - t1
@@ -221,7 +226,8 @@ class Run:
         summary.update(loop_seconds=loop, seconds_per_step=loop / n_steps,
                        loop_dem_stepping=dem_loop,
                        outside_dem_stepping_share=1 - dem_loop / loop if loop > 0 else 1.0)
-        (self.out / "summary.json").write_text(json.dumps(summary, indent=1))
+        with writing(self.out / "summary.json"):
+            (self.out / "summary.json").write_text(json.dumps(summary, indent=1))
         if self.solve_log is not None:
             self.solve_log.close()
         self.model.close()
@@ -240,7 +246,7 @@ class Run:
     def _plan_step(self):
         """Diagnostics everywhere only where fields are written; the tracked points always."""
         nxt = self.solver.step_count + 1
-        out_step = nxt % self.scene.outputs.every == 0 or nxt == self.scene.loading.steps
+        out_step = nxt % self.scene.outputs.every == 0 or nxt == self.scene.load_steps
         self.model.plan_diagnostics(None if out_step else self.outputs.tracked)
 
     def _summary(self, t_solver, t_out, failure):
@@ -251,9 +257,9 @@ class Run:
         fem = max(0.0, t_solver - self._pool_in_solver - log_s)
         return {
             "scene": self.scene.scene.name,
-            "completed": failure is None and bool(recs) and recs[-1].step == self.scene.loading.steps,
+            "completed": failure is None and bool(recs) and recs[-1].step == self.scene.load_steps,
             "failure": failure,
-            "steps": self.scene.loading.steps,
+            "steps": self.scene.load_steps,
             "committed_substeps": len(recs),
             "wall_seconds": wall,
             "dem_solves": st.solves,
@@ -288,10 +294,12 @@ class Run:
         tmp = self.out / "checkpoint.tmp"
         shutil.rmtree(tmp, ignore_errors=True)
         tmp.mkdir()
-        self.model.save_states(tmp / "rves")
-        np.savez(tmp / "state.npz", **self.solver.state(), stress=self.model.stress,
-                 tangent=self.model.tangent,
-                 log_rows=self.solve_log.rows if self.solve_log else 0)
+        with writing(tmp):   # the RVE states' writers (workers, YADE) name no file
+            self.model.save_states(tmp / "rves")
+        with writing(tmp / "state.npz"):
+            np.savez(tmp / "state.npz", **self.solver.state(), stress=self.model.stress,
+                     tangent=self.model.tangent,
+                     log_rows=self.solve_log.rows if self.solve_log else 0)
         self.outputs.save_state(tmp)
         old = self.out / "checkpoint.old"
         shutil.rmtree(old, ignore_errors=True)
@@ -322,7 +330,9 @@ def solver_options(scene: Scene) -> SolverOptions:
                          noise_k=sv.noise_k, noise_cap=sv.noise_cap,
                          stagnation=sv.stagnation,
                          anderson_noise=sv.anderson_noise,
-                         anderson_restart=sv.anderson_restart, noise_seed=scene.scene.seed)
+                         anderson_restart=sv.anderson_restart, noise_seed=scene.scene.seed,
+                         perturbation=sv.perturbation,
+                         perturbation_seed=sv.perturbation_seed)
 
 
 def rve_options(scene: Scene) -> RVEOptions:

@@ -29,6 +29,8 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from data_schema import writing
+
 from .errors import UserError
 
 RUN_OUTPUTS = ("checkpoint", "checkpoint.tmp", "checkpoint.old", "vtk", "figures",
@@ -193,7 +195,8 @@ def _write_record(path: Path, text: str) -> None:
 
 def _write_atomically(target: Path, text: str) -> None:
     tmp = target.with_name(f".{target.name}.tmp-{os.getpid()}")
-    tmp.write_text(text)
+    with writing(target):
+        tmp.write_text(text)
     os.replace(tmp, target)
 
 

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from .dem.rve import DIAGNOSTICS
-from .fem.newton import SolverOptions
+from .fem.newton import SolverOptions, load_schedule
 
 
 class SceneError(ValueError):
@@ -37,6 +37,7 @@ class Key:
     hi: float | None = None
     length: tuple = ()        # allowed list lengths
     positive: bool = False    # > 0 strictly
+    above: float | None = None   # > above strictly (numbers and list items), e.g. growth > 1
     pattern: tuple = ()       # str: (regex the whole value must match, what it allows)
 
 
@@ -48,6 +49,9 @@ _VOID_RATIO = dict(lo=0.35, hi=1.2)
 # the scene name is a folder name (runs/NAME): no separators, no '..', nothing a shell mangles
 _FOLDER_NAME = (r"[A-Za-z0-9_][A-Za-z0-9._-]{0,99}", "a folder name: letters, digits, '.', "
                 "'_' or '-', not starting with '.' or '-', at most 100 characters")
+
+# load steps of a run, whatever the schedule (the bound of [loading].steps)
+MAX_LOAD_STEPS = 100_000
 
 # the [solver] defaults are the FEM's own (one source): coupled.fem.newton.SolverOptions
 _SOLVER = SolverOptions()
@@ -137,7 +141,19 @@ SECTIONS: dict[str, list[Key]] = {
             choices=("rough", "smooth")),
         Key("confining", "float", 1.0e5, "lateral confining pressure (Pa)", lo=0.0),
         Key("axial_strain", "float", 0.10, "final |ε_a|", positive=True, hi=0.5),
-        Key("steps", "int", 50, "load steps; <= 100000 bounds the run", lo=1, hi=100_000),
+        Key("steps", "int", 50, "load steps; <= 100000 bounds the run (of a graded schedule "
+            "too); the uniform step is axial_strain / steps", lo=1, hi=MAX_LOAD_STEPS),
+        Key("first_step", "float", 0.0, "graded steps: the |ε_a| of the first load step (< "
+            "axial_strain / steps), each next one growth × the previous until it reaches the "
+            "uniform step axial_strain / steps; the strain left then goes in ⌈left / uniform⌉ "
+            "equal steps (none larger than the uniform one, the last ends at axial_strain). "
+            "Small early steps resolve the steep start of a curve at little cost (the DEM "
+            "steps of a solve scale with the increment); 0: uniform steps", lo=0.0, hi=0.5),
+        Key("growth", "float", 2.0, "graded steps (first_step > 0): ratio of one step to the "
+            "previous", above=1.0),
+        Key("strain_targets", "floats", [], "listed steps: the |ε_a| at the end of every load "
+            "step, strictly increasing, the last = axial_strain (steps, first_step and "
+            "growth are then not used); [] = none", positive=True, hi=0.5),
     ],
     "solver": [
         Key("rtol_force", "float", _SOLVER.rtol_force, "force residual / reaction for convergence (the DEM "
@@ -152,6 +168,12 @@ SECTIONS: dict[str, list[Key]] = {
         Key("predictor", "str", _SOLVER.predictor, "first Newton iterate of a step: the previous "
             "step's increment scaled ('extrapolate') or the committed tangent ('tangent', as "
             "the authors)", choices=("extrapolate", "tangent")),
+        Key("perturbation", "float", _SOLVER.perturbation, "an ensemble member's seeded "
+            "perturbation of each step's first Newton iterate (every free DOF × (1 + "
+            "perturbation·ξ)): no physics, it reveals the path's scatter (femxdem ensemble; "
+            "docs/ensemble.md); 0: none", lo=0.0, hi=0.1),
+        Key("perturbation_seed", "int", _SOLVER.perturbation_seed, "the seed of that "
+            "perturbation (an ensemble member's number)", lo=0),
         Key("anderson", "int", _SOLVER.anderson, "Anderson acceleration depth of the Newton steps (0: plain "
             "Newton with the eq. 9 tangent, as the authors)", lo=0, hi=20),
         Key("tangent_floor", "float", _SOLVER.tangent_floor, "add this fraction of the isotropic part of the "
@@ -235,6 +257,49 @@ class Scene:
             raise AttributeError(section) from None
 
     @property
+    def schedule(self) -> dict:
+        """The [loading] keys of the load steps, as keyword arguments of
+        coupled.fem.newton.load_schedule and axial_loading (after axial_strain)."""
+        ld = self.data["loading"]
+        return dict(n_steps=ld["steps"], first_step=ld["first_step"], growth=ld["growth"],
+                    targets=ld["strain_targets"])
+
+    @property
+    def load_schedule(self) -> list[float]:
+        """The |ε_a| increment of every load step (uniform, graded or listed: [loading])."""
+        return load_schedule(self.data["loading"]["axial_strain"], **self.schedule)
+
+    @property
+    def load_steps(self) -> int:
+        """The number of load steps of the run (loading.steps only for uniform steps):
+        step k of the outputs is the k-th step of :attr:`load_schedule`."""
+        return len(self.load_schedule)
+
+    @property
+    def load_strains(self) -> list[float]:
+        """|ε_a| at the end of every load step: the running sums of :attr:`load_schedule`,
+        the last one loading.axial_strain itself (not its sum's round-off)."""
+        out, total = [], 0.0
+        for s in self.load_schedule:
+            total += s
+            out.append(total)
+        out[-1] = self.data["loading"]["axial_strain"]
+        return out
+
+    def first_steps_loading(self, n: int) -> dict:
+        """Overrides {"loading.key": value} that run only the first ``n`` load steps of this
+        scene with the same increments (0 or more than it has: all), for a benchmark or a
+        band: uniform steps as n steps to n/steps of the strain, others as listed targets."""
+        ld = self.data["loading"]
+        if not ld["first_step"] and not ld["strain_targets"]:
+            n = n or ld["steps"]
+            return {"loading.steps": n,
+                    "loading.axial_strain": ld["axial_strain"] * n / ld["steps"]}
+        strains = self.load_strains[:n or None]
+        return {"loading.strain_targets": strains, "loading.axial_strain": strains[-1],
+                "loading.first_step": 0.0}
+
+    @property
     def diagnostics(self) -> tuple[str, ...]:
         """RVE diagnostics the outputs need (nothing else is computed)."""
         return tuple(f for f in self.data["outputs"]["fields"] if f in DIAGNOSTIC_FIELDS)
@@ -291,9 +356,12 @@ def _fresh(value):
 
 def bounds(section: str, key: str) -> tuple[float | None, float | None]:
     """Inclusive (lo, hi) of a number key, None where open; a ``positive`` key gives lo = 0
-    and refuses 0 itself: :func:`check_value` applies all of it."""
+    and refuses 0 itself (an ``above`` key: lo = above, refused itself): :func:`check_value`
+    applies all of it."""
     spec = key_spec(section, key)
-    lo = 0.0 if spec.positive and spec.lo is None else spec.lo
+    lo = spec.lo
+    if lo is None:
+        lo = spec.above if spec.above is not None else 0.0 if spec.positive else None
     return lo, spec.hi
 
 
@@ -328,6 +396,8 @@ def _check_bounds(spec: Key, v, given):
     # the message shows what the user gave (0), not its coerced form (0.0)
     if spec.positive and not v > 0:
         raise _Invalid(f"must be > 0, got {given!r}")
+    if spec.above is not None and not v > spec.above:
+        raise _Invalid(f"must be > {spec.above}, got {given!r}")
     if spec.lo is not None and v < spec.lo:
         raise _Invalid(f"must be >= {spec.lo}, got {given!r}")
     if spec.hi is not None and v > spec.hi:
@@ -462,6 +532,37 @@ def _check_effects(d):
               "material.kind = 'dem'")
 
 
+def _check_loading(d):
+    ld = d["loading"]
+    a, first, growth, targets = (ld["axial_strain"], ld["first_step"], ld["growth"],
+                                 ld["strain_targets"])
+    uniform = a / ld["steps"]
+    if targets:
+        if first > 0:
+            _fail("loading", "strain_targets", f"cannot be combined with loading.first_step "
+                  f"(got first_step = {first!r}): give the steps' strains or grade them, "
+                  f"not both")
+        for x, y in zip(targets, targets[1:]):
+            if not y > x:
+                _fail("loading", "strain_targets", f"must be strictly increasing, got {x!r} "
+                      f"then {y!r}")
+        if not math.isclose(targets[-1], a, rel_tol=1e-12, abs_tol=0.0):
+            _fail("loading", "strain_targets", f"must end at loading.axial_strain ({a!r}), "
+                  f"got {targets[-1]!r} last")
+        if len(targets) > MAX_LOAD_STEPS:
+            _fail("loading", "strain_targets", f"must list at most {MAX_LOAD_STEPS} steps, "
+                  f"got {len(targets)}")
+    if not targets and first > 0:
+        if not first < uniform:
+            _fail("loading", "first_step", f"must be < loading.axial_strain / loading.steps "
+                  f"(the uniform step, {uniform!r}), got {first!r}")
+        graded = math.ceil(math.log(uniform / first) / math.log(growth))   # before the build
+        if graded + ld["steps"] > MAX_LOAD_STEPS:
+            _fail("loading", "first_step", f"with loading.growth = {growth!r} gives {graded} "
+                  f"graded steps before the uniform ones, more than {MAX_LOAD_STEPS} load "
+                  f"steps in all (got first_step = {first!r})")
+
+
 def _check_parallel_and_outputs(d):
     if d["parallel"]["transport"] == "serialized" and d["parallel"]["backend"] == "serial":
         _fail("parallel", "transport", "'serialized' needs worker processes (backend local or mpi)")
@@ -471,7 +572,7 @@ def _check_parallel_and_outputs(d):
             _fail("outputs", "fields", f"{dem_only} need material.kind = 'dem'")
 
 
-_CROSS_CHECKS = (_check_specimen, _check_rve, _check_weak_zone, _check_effects,
+_CROSS_CHECKS = (_check_specimen, _check_rve, _check_weak_zone, _check_loading, _check_effects,
                  _check_parallel_and_outputs)
 
 
@@ -572,6 +673,8 @@ def _allowed(k: Key) -> str:
         allowed.append(" / ".join(f"`{c}`" for c in k.choices))
     if k.positive:
         allowed.append("> 0")
+    if k.above is not None:
+        allowed.append(f"> {k.above}")
     if k.lo is not None:
         allowed.append(f">= {k.lo}")
     if k.hi is not None:

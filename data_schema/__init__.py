@@ -31,7 +31,7 @@ Module layers (each imports only those below it): ``invariants``, ``errors``, ``
 from ._checks import CONSISTENCY_RTOL, SYMMETRY_RTOL
 from ._journal import rollback
 from .datasets import check_dataset
-from .errors import NotValidatable, SchemaError
+from .errors import NotValidatable, SchemaError, writing, written_path
 from .history import history_dataset, open_history
 from .invariants import (axial_deviator, axial_strain, deviatoric_strain, deviatoric_stress,
                          mean_stress, stress_invariants, volumetric_strain)
@@ -51,7 +51,7 @@ __all__ = [
     "SCHEMA_VERSION", "Variable", "Kind", "kinds", "get_kind", "variable", "variables",
     "optional_names", "register_kind", "parse_version", "version_compatible",
     "RecordWriter", "read_records", "read_attrs", "n_rows", "to_xarray", "rollback",
-    "N_ROWS_ATTR", "SchemaError", "NotValidatable",
+    "N_ROWS_ATTR", "SchemaError", "NotValidatable", "writing", "written_path",
     "history_dataset", "check_dataset", "open_history",
     "results_dataset", "open_results", "read_results",
     "stress_invariants", "mean_stress", "deviatoric_stress", "volumetric_strain",

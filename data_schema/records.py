@@ -26,7 +26,7 @@ import numpy as np
 
 from . import _journal
 from ._checks import value_problems
-from .errors import SchemaError
+from .errors import SchemaError, writing
 from .variables import (SCHEMA_VERSION, Variable, get_kind, root_attrs, variable,
                         version_compatible)
 
@@ -252,8 +252,8 @@ class RecordWriter:
         tmp = f"{self.path}.tmp-{os.getpid()}"
         # persistent free-space tracking: space of chunks rewritten by later commits is
         # reused instead of leaking (the file would otherwise grow several-fold)
-        with h5py.File(tmp, "w", libver=("v110", "latest"), fs_strategy="fsm",
-                       fs_persist=True) as f:
+        with writing(self.path), h5py.File(tmp, "w", libver=("v110", "latest"),
+                                           fs_strategy="fsm", fs_persist=True) as f:
             for key, value in root_attrs(self.kind).items():
                 f.attrs[key] = value
             _set_user_attrs(f, self._pending_attrs)
@@ -311,15 +311,16 @@ class RecordWriter:
 
     @contextlib.contextmanager
     def _session(self):
-        jf = _journal.JournaledFile(self.path, durable=self.durable)
-        ok = False
-        try:
-            with h5py.File(jf, "r+") as f:
-                yield f
-                f.flush()
-            ok = True
-        finally:
-            jf.close(commit=ok)
+        with writing(self.path):
+            jf = _journal.JournaledFile(self.path, durable=self.durable)
+            ok = False
+            try:
+                with h5py.File(jf, "r+") as f:
+                    yield f
+                    f.flush()
+                ok = True
+            finally:
+                jf.close(commit=ok)
 
     # -- public
     @property

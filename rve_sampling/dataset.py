@@ -167,6 +167,7 @@ def generate(spec, out: Path, log=print) -> dict:
     log(f"dataset {d.name}: {n} paths x {d.increments} increments on {backend.n_workers} "
         f"{backend.name} worker(s), from increment {start}")
     t0 = time.perf_counter()
+    solves0 = pool.stats().solves
     try:
         for k in range(start, d.increments):
             before = (pool.stress, pool.tangent, pool.diagnostics)
@@ -179,10 +180,14 @@ def generate(spec, out: Path, log=print) -> dict:
             pool.commit()
             rows.on_commit(CommitEvent(k, pool.diagnostics))
             done = k + 1
-            el = time.perf_counter() - t0
-            rate = (done - start) * n / max(el, 1e-9)
-            log(f"increment {done}/{d.increments}: {rows.rows} records, {rate:.1f} RVE solves/s, "
-                f"ETA {(d.increments - done) * n / max(rate, 1e-9):.0f} s")
+            el = max(time.perf_counter() - t0, 1e-9)
+            # every DEM solve (the fan's restored trials too: 1 + fan per path increment),
+            # and the path increments (records committed) beside them
+            solve_rate = (pool.stats().solves - solves0) / el
+            inc_rate = (done - start) * n / el
+            log(f"increment {done}/{d.increments}: {rows.rows} records, {solve_rate:.4g} RVE "
+                f"solves/s, {inc_rate:.4g} path increments/s ({1 + d.fan} solves each), "
+                f"ETA {(d.increments - done) * n / max(inc_rate, 1e-9):.0f} s")
             if d.checkpoint_every and done % d.checkpoint_every == 0 and done < d.increments:
                 _checkpoint(pool, ckpt, done, rows.rows)
     finally:

@@ -17,6 +17,7 @@ import sys
 from pathlib import Path
 
 from coupled.errors import UserError
+from data_schema import written_path
 from rve_sampling.packing import packing_provider  # noqa: F401  (scripts import it from here)
 
 EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_INTERRUPTED = 2, 1, 130
@@ -176,12 +177,27 @@ def _cmd_band(args) -> int:
     return 0
 
 
+def _cmd_ensemble(args) -> int:
+    from coupled.scene import load_scene
+    from .ensemble import study
+    overrides = parse_overrides(args.set)
+    if args.steps:
+        overrides.update(first_steps(load_scene(args.scene, overrides), args.steps))
+    overrides["outputs.checkpoint_every"] = 5   # members resume after a stop
+    overrides.setdefault("outputs.figures", False)
+    overrides.setdefault("outputs.vtk", False)
+    _, lines = study(args.scene, args.out, members=args.members, extra=args.extra,
+                     overrides=overrides, checks=args.checks, power=args.power,
+                     realizations=args.realizations, log=lambda m: print(m, flush=True))
+    print("\n".join(lines))
+    print(f"ensemble: {Path(args.out) / 'ensemble.json'}")
+    return 0
+
+
 def first_steps(base, steps: int) -> dict:
     """Overrides for a benchmark or a band: the scene's first ``steps`` load steps (0: all)
     with the same increment size, and no figures, VTK or restart checkpoints."""
-    steps = steps or base.loading.steps
-    return {"loading.steps": steps,
-            "loading.axial_strain": base.loading.axial_strain * steps / base.loading.steps,
+    return {**base.first_steps_loading(steps),
             "outputs.figures": False, "outputs.vtk": False, "outputs.checkpoint_every": 0}
 
 
@@ -282,6 +298,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", default=[], metavar="section.key=value")
     p.set_defaults(func=_cmd_band)
 
+    p = sub.add_parser("ensemble", help="the reference as a distribution: K pure runs "
+                       "perturbed by 1e-9 of the confining pressure, tolerances per quantity, "
+                       "and verdicts on the left-out, kept-out and chosen candidate runs")
+    p.add_argument("scene")
+    p.add_argument("--out", required=True, help="folder: member-KK/, kept_out/, check/, "
+                   "power/, realization/, ensemble.json, ensemble.md (existing runs are kept "
+                   "or resumed)")
+    p.add_argument("--members", type=int, default=6, help="K members (at least 3)")
+    p.add_argument("--extra", type=int, default=2,
+                   help="perturbed runs kept out of the ensemble and judged (false fails)")
+    p.add_argument("--checks", action="store_true", help="also judge the path variants that "
+                   "should not matter: predictor, rtol_force x 29/30, Anderson - 1, serialized")
+    p.add_argument("--power", action="store_true", help="also judge physics changes it must "
+                   "fail: confining -1/-2/-3/-5 %%, and the incremental scheme")
+    p.add_argument("--realizations", type=int, default=0,
+                   help="also judge K other packing seeds (the physics scatter)")
+    p.add_argument("--steps", type=int, default=0, help="only the first N load steps")
+    p.add_argument("--set", action="append", default=[], metavar="section.key=value")
+    p.set_defaults(func=_cmd_ensemble)
+
     p = sub.add_parser("compare", help="report: a candidate run against a pure reference, "
                        "judged with a band (exit 1 on FAIL)")
     p.add_argument("pure", metavar="REFERENCE_RUN")
@@ -327,12 +363,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 # ------------------------------------------------------------------- errors, in one place
-def explain(exc: BaseException) -> tuple[str, int]:
-    """(one line: what, naming the file or key — what to do; exit code) of an error."""
+def explain(exc: BaseException, where=None) -> tuple[str, int]:
+    """(one line: what, naming the file or key — what to do; exit code) of an error.
+
+    ``where``: the folder or file the command writes (a run's folder), named when the error
+    itself names none: a message never says "a file"."""
     from coupled.scene import SceneError
     from data_schema import SchemaError
     from rve_sampling.packing import UnreachableTarget
-    full = _disk_full(exc)
+    full = _disk_full(exc, where)
     if full:
         return (f"disk full while writing {full} — free space, then start the command again "
                 "(a run: with --resume)", EXIT_FAILURE)
@@ -344,29 +383,37 @@ def explain(exc: BaseException) -> tuple[str, int]:
         # SceneError, SchemaError: scene keys and data files, named in their messages
         return _one_line(exc), EXIT_BAD_INPUT
     if isinstance(exc, OSError):
-        return _os_error(exc)
+        return _os_error(exc, where)
     if isinstance(exc, RuntimeError):
         return _one_line(exc), EXIT_FAILURE
     return (f"internal error ({type(exc).__name__}: {_one_line(exc)}) — rerun with --debug "
             "for the traceback and report it", EXIT_FAILURE)
 
 
-def _disk_full(exc: BaseException) -> str | None:
-    """The file being written when the disk filled up (None: not that), from the error or
-    the errors it came from; HDF5 reports it in its message, in any exception type."""
+_UNNAMED = "an output the error does not name"
+
+
+def _disk_full(exc: BaseException, where=None) -> str | None:
+    """What was being written when the disk filled up (None: not a full disk): the first
+    name along the error and the errors it came from (a writer's :func:`data_schema.writing`
+    attaches one; HDF5 puts one in its message, in any exception type), else ``where``."""
+    full, named = False, None
     while exc is not None:
-        if isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT):
-            return exc.filename or "a file"
         text = str(exc)
-        if f"errno = {errno.ENOSPC}," in text or "No space left on device" in text:
-            named = re.search(r"filename = '([^']+)'", text)
-            return named.group(1) if named else "a file"
+        if ((isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT))
+                or f"errno = {errno.ENOSPC}," in text or "No space left on device" in text):
+            full = True
+        if named is None:
+            found = re.search(r"filename = '([^']+)'", text)
+            named = written_path(exc) or (found.group(1) if found else None)
         exc = exc.__cause__ or exc.__context__
-    return None
+    if not full:
+        return None
+    return os.fspath(named or where or _UNNAMED)
 
 
-def _os_error(exc: OSError) -> tuple[str, int]:
-    name = exc.filename or "a file"
+def _os_error(exc: OSError, where=None) -> tuple[str, int]:
+    name = os.fspath(written_path(exc) or where or _UNNAMED)
     if isinstance(exc, FileNotFoundError):
         return f"{name} not found — check the path", EXIT_BAD_INPUT
     if isinstance(exc, IsADirectoryError):
@@ -444,7 +491,7 @@ def main(argv=None) -> int:
     except Exception as exc:
         if debug:
             raise
-        message, code = explain(exc)
+        message, code = explain(exc, getattr(args, "out_path", None) or getattr(args, "out", None))
         sys.stdout.flush()
         print(f"femxdem {args.command}: error: {message}", file=sys.stderr)
         if as_program and _disk_full(exc):

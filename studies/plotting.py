@@ -6,7 +6,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from coupled.figures import colorbar, colour_ticks  # noqa: E402,F401  (one tick rule for all)
+from coupled.figures import colorbar, colour_ticks, save_figure  # noqa: E402,F401  (one tick rule for all)
 
 
 def figure(ncols: int = 1, width: float = 5.0, height: float = 4.0):
@@ -16,5 +16,4 @@ def figure(ncols: int = 1, width: float = 5.0, height: float = 4.0):
 
 def save(fig, path) -> None:
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path, dpi=120)

@@ -267,7 +267,7 @@ def paper_scenes(folder=PAPER) -> list[dict]:
         sc = load_scene(p)
         n_el = element_count(sc.specimen.shape, sc.specimen.elements)
         out.append(dict(name=p.stem, elements=n_el, rves=n_el * GAUSS_PER_ELEMENT,
-                        steps=sc.loading.steps, particles=sc.rve.particles))
+                        steps=sc.load_steps, particles=sc.rve.particles))
     return out
 
 

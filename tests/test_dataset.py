@@ -139,3 +139,46 @@ def test_bad_spec_is_refused(tmp_path):
     r = subprocess.run([EXE, "dataset", str(p), "--out", str(tmp_path / "x.h5")],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "[dataset].kinds entries must be among" in r.stderr
+
+
+def test_progress_counts_every_dem_solve_of_the_fan(tmp_path, packing_cache):
+    """The progress line's RVE solves/s counts every DEM solve, the fan's restored trials
+    too (1 + fan per path increment, as many as the file's rows), beside the path
+    increments/s; its rate times the generation's elapsed time is the solves done."""
+    import re
+    import time
+    paths, increments, fan = 3, 4, 2
+    p = tmp_path / "fan.toml"
+    p.write_text(SPEC.format(workers=1, increments=increments)
+                 .replace("paths = 5", f"paths = {paths}")
+                 .replace("checkpoint_every = 2", f"checkpoint_every = 0\nfan = {fan}"))
+    out = tmp_path / "fan.h5"
+    proc = subprocess.Popen([EXE, "dataset", str(p), "--out", str(out)], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    seen, t_start, progress = [], None, []   # (seconds since the loop began, line)
+    for line in proc.stdout:
+        seen.append(line)
+        if line.startswith(f"dataset ds-test: {paths} paths"):   # printed as the loop begins
+            t_start = time.perf_counter()
+        elif line.startswith("increment "):
+            progress.append((time.perf_counter() - t_start, line))
+    assert proc.wait(timeout=120) == 0, "".join(seen)
+    assert len(progress) == increments, "".join(seen)
+    pattern = re.compile(r"increment (\d+)/(\d+): (\d+) records, ([\d.e+]+) RVE solves/s, "
+                         r"([\d.e+]+) path increments/s \((\d+) solves each\), ETA (\d+) s")
+    rows = read_records(out, ["dem_steps", "committed"])
+    solves = len(rows["dem_steps"])                 # the file holds every solve, one a row
+    assert solves == paths * increments * (1 + fan) and (rows["dem_steps"] > 0).all()
+    assert rows["committed"].sum() == paths * increments
+    for elapsed, line in progress:
+        m = pattern.match(line)
+        assert m, line
+        done, records = int(m[1]), int(m[3])
+        solve_rate, inc_rate, each = float(m[4]), float(m[5]), int(m[6])
+        assert each == 1 + fan and records == paths * done * (1 + fan)
+        # both rates over the same time: their ratio is the solves per path increment
+        assert solve_rate / inc_rate == pytest.approx(1 + fan, rel=2e-3), line
+    elapsed, line = progress[-1]
+    solve_rate = float(pattern.match(line)[4])
+    assert solve_rate * elapsed == pytest.approx(solves, rel=0.3), (line, elapsed)

@@ -23,12 +23,13 @@ STEPS, EVERY = 5, 2
 
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
-    """The default scene, linear elastic, 5 steps to 1 %, fields every 2 steps."""
+    """The default scene, linear elastic, 5 uniform steps to 1 %, fields every 2 steps."""
     out = tmp_path_factory.mktemp("le") / "run"
     r = subprocess.run(
         [EXE, "run", str(ROOT / "studies/scenes/default.toml"),
          "--set", "material.kind=linear_elastic", "--set", f"loading.steps={STEPS}",
-         "--set", "loading.axial_strain=0.01", "--set", f"outputs.every={EVERY}",
+         "--set", "loading.axial_strain=0.01", "--set", "loading.first_step=0",
+         "--set", f"outputs.every={EVERY}",
          "--set", 'outputs.fields=["displacement","eps_q","eps_v","stress","p","q"]',
          "--set", "outputs.figures=false", "--out", str(out)],
         capture_output=True, text=True, timeout=600)

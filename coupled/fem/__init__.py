@@ -14,7 +14,7 @@ from .measures import (axial_strain, deviatoric_strain, deviatoric_stress, mean_
 from .mesh import Specimen, cube_mesh, cylinder_mesh, perturb_interior
 from .newton import (ElementInversion, FEMError, Increment, IterationInfo, LinearSolverError,
                      NonFiniteResponse, NotConverged, Solver, SolverOptions, StepRecord,
-                     axial_loading)
+                     axial_loading, load_schedule)
 
 __all__ = [
     "BoundaryConditions", "platen_bc", "prescribed_bc", "HexS2Rule", "LinearElastic",
@@ -23,4 +23,5 @@ __all__ = [
     "Specimen", "cube_mesh", "cylinder_mesh", "perturb_interior", "ElementInversion",
     "FEMError", "Increment", "IterationInfo", "LinearSolverError", "NonFiniteResponse",
     "NotConverged", "Solver", "SolverOptions", "StepRecord", "axial_loading",
+    "load_schedule",
 ]

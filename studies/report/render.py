@@ -68,7 +68,7 @@ def _run_header(rr) -> list[str]:
     return [f"### {r.label}", "",
             f"`{r.dir}`: {r.test.upper()}, {r.shape} {list(sc.specimen.elements)} elements "
             f"({r.spec.n_elements * 8} Gauss points), RVEs of {sc.rve.particles} particles "
-            f"({void_ratio(rr.void_ratio, sc.rve.void_ratio)}{weak}), {sc.loading.steps} steps "
+            f"({void_ratio(rr.void_ratio, sc.rve.void_ratio)}{weak}), {sc.load_steps} steps "
             f"to |ε_a| = {pct(sc.loading.axial_strain, 1)}, rve.update = {sc.rve.update}; "
             + ("completed" if r.completed else "**not completed**")
             + (f" in {r.summary['wall_seconds']:.0f} s." if r.summary else " (no summary.json)."),

@@ -1,0 +1,196 @@
+"""The perturbed ensemble and its verdict (studies/ensemble.py).
+
+First on synthetic runs whose scatter is known (the verdict's false-fail rate is what its
+design says, a shift of a few σ fails, identical members are refused), then on real small
+runs (real YADE RVEs in real workers): the members diverge, a member left out and a member
+kept out pass, a physics change fails with exit 1, and an ensemble of a material without
+chaos (linear elastic) is refused.
+"""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from studies import ensemble as E
+
+
+def synthetic(rng, n_steps=12, shift=0.0, scatter=2e3, peak_step=4):
+    """A run's quantities: a hardening–softening σ_a curve plus path scatter growing past
+    the peak (as measured: ~0 at step 1, a few % of the peak later), an ε_q field."""
+    strain = 0.002 * np.arange(1, n_steps + 1)
+    k = np.arange(n_steps)
+    base = 1e5 + 2.6e5 * np.minimum(1.0, (k + 1) / (peak_step + 1)) - 1.5e4 * np.maximum(0, k - peak_step)
+    grow = scatter * np.minimum(1.0, k / 3)
+    sig = base * (1 + shift) + grow * rng.standard_normal(n_steps)
+    ev = -0.001 * k + 1e-4 * np.minimum(1.0, k / 3) * rng.standard_normal(n_steps)
+    eq = 0.02 + 0.01 * np.linspace(0, 1, 16) + 1e-3 * rng.standard_normal(16)
+    return E.RunQuantities("synthetic", strain, sig, ev, np.full(n_steps, 0.002), eq, None)
+
+
+def test_the_bound_is_a_student_t_prediction_bound():
+    """Leave-one-out deviations of exchangeable scalar draws give σ̂ ≈ σ and T = t·σ̂·√(1+1/K)."""
+    from scipy.stats import t as student
+    rng = np.random.default_rng(0)
+    runs = [synthetic(rng) for _ in range(6)]
+    tol = E.tolerances(runs)
+    peak = tol["peak"]
+    k = len(runs)
+    expected = student.ppf(1 - E.ALPHA / 2, k - 1) * peak.sigma * np.sqrt(1 + 1 / k)
+    assert peak.bound == pytest.approx(expected)
+    # the strain at the peak is quantised by the step: its σ̂ is at least that resolution
+    assert tol["peak_strain"].sigma >= 0.2 / np.sqrt(12) - 1e-12
+
+
+def test_false_fail_rate_is_small_and_a_shift_fails():
+    """Over many synthetic ensembles: an exchangeable candidate fails in few of them (all
+    quantities together), a 5 % shift of the physics in nearly all."""
+    rng = np.random.default_rng(1)
+    trials, fails, caught = 200, 0, 0
+    for _ in range(trials):
+        runs = [synthetic(rng) for _ in range(6)]
+        tol = E.tolerances(runs)
+        for cand, shift in ((synthetic(rng), False), (synthetic(rng, shift=-0.05), True)):
+            rows = E.judge_quantities(cand, runs, tol)
+            failed = any(r["distance"] > 1 for r in rows)
+            if shift:
+                caught += failed
+            else:
+                fails += failed
+    assert fails / trials <= 0.10, fails
+    assert caught / trials >= 0.95, caught
+
+
+def test_identical_members_are_refused():
+    rng = np.random.default_rng(2)
+    run = synthetic(rng)
+    with pytest.raises(E.DegenerateEnsemble, match="did not diverge"):
+        E.tolerances([run, run, run, run])
+
+
+def test_too_few_members_and_a_run_that_stopped():
+    rng = np.random.default_rng(3)
+    runs = [synthetic(rng) for _ in range(4)]
+    with pytest.raises(ValueError, match="at least 3 members"):
+        E.tolerances(runs[:2])
+    tol = E.tolerances(runs)
+    short = synthetic(rng, n_steps=7)
+    rows = E.judge_quantities(short, runs, tol)
+    assert rows[0]["name"] == "completed" and rows[0]["distance"] == np.inf
+
+
+def test_members_are_the_scene_and_seeded_perturbations():
+    assert E.member_overrides(None, 0)["solver.perturbation"] == 0.0
+    a, b = E.member_overrides(None, 1), E.member_overrides(None, 2)
+    assert a["solver.perturbation"] == b["solver.perturbation"] == E.PERTURBATION
+    assert a["solver.perturbation_seed"] != b["solver.perturbation_seed"]
+    assert a["rve.update"] == "restore"
+
+
+def test_the_perturbation_changes_the_first_iterate_only(tmp_path):
+    """Linear elastic (no chaos, exact Newton): a perturbed first iterate converges to the
+    same equilibrium within the tolerance, and the same seed gives the same numbers."""
+    from coupled.run import run_scene
+    from coupled.scene import load_scene
+    (tmp_path / "le.toml").write_text(LE)
+    sc = load_scene(tmp_path / "le.toml")
+    ref = run_scene(sc, tmp_path / "a", log=lambda m: None)
+    pert = {"solver.perturbation": 1e-3, "solver.perturbation_seed": 4}
+    b = run_scene(load_scene(tmp_path / "le.toml", pert), tmp_path / "b", log=lambda m: None)
+    c = run_scene(load_scene(tmp_path / "le.toml", pert), tmp_path / "c", log=lambda m: None)
+    qa, qb, qc = (E.read_quantities(tmp_path / n) for n in "abc")
+    assert np.allclose(qa.sigma_a, qb.sigma_a, rtol=1e-6) and not np.array_equal(qa.sigma_a, qb.sigma_a)
+    assert np.array_equal(qb.sigma_a, qc.sigma_a)
+    assert ref["completed"] and b["completed"] and c["completed"]
+
+
+# ---------------------------------------------------------------- real runs (YADE, workers)
+SMALL = """
+[scene]
+name = "ens-small"
+[specimen]
+size = [0.05, 0.05, 0.1]
+elements = [1, 1, 2]
+[rve]
+particles = 100
+void_ratio = 0.55
+seed = 3
+[loading]
+test = "ctc"
+axial_strain = 0.01
+steps = 10
+[parallel]
+backend = "local"
+workers = 2
+[outputs]
+fields = ["displacement", "eps_q"]
+every = 5
+figures = false
+"""
+
+
+@pytest.fixture(scope="module")
+def real(tmp_path_factory, packing_cache):
+    from conftest import femx
+    d = tmp_path_factory.mktemp("ensemble")
+    (d / "scene.toml").write_text(SMALL)
+    r = femx("ensemble", d / "scene.toml", "--members", "3", "--extra", "1", "--out", d / "ens")
+    return d, r.stdout
+
+
+@pytest.mark.slow
+def test_real_members_diverge_and_the_left_and_kept_out_pass(real):
+    d, out = real
+    ens = json.loads((d / "ens" / "ensemble.json").read_text())
+    assert len(ens["members"]) == 3
+    assert ens["divergence"][0] < ens["divergence"][-1] and ens["divergence"][-1] > 1e-3
+    scenes = [(d / "ens" / f"member-0{k}" / "scene.toml").read_text().splitlines()
+              for k in range(3)]
+    changed = {a for k in (1, 2) for a, b in zip(scenes[0], scenes[k]) if a != b}
+    assert changed and all(line.startswith("perturbation") for line in changed), changed
+    assert "false fails: 0 of 4" in out, out
+
+
+@pytest.mark.slow
+def test_a_physics_change_fails_with_exit_1(real):
+    from conftest import femx
+    d, _ = real
+    femx("run", d / "scene.toml", "--set", "loading.confining=1.3e5", "--out", d / "other")
+    r = femx("compare", d / "ens" / "member-00", d / "other", "--ensemble", d / "ens",
+             "--out", d / "cmp", ok=False)
+    assert r.returncode == 1 and r.stdout.startswith("FAIL: worst quantity"), r.stdout + r.stderr
+    r = femx("compare", d / "ens" / "member-00", d / "ens" / "kept_out" / "member-03",
+             "--ensemble", d / "ens", "--out", d / "cmp-pass")
+    assert r.stdout.startswith("PASS"), r.stdout
+
+
+LE = """
+[scene]
+name = "le"
+[specimen]
+elements = [1, 1, 2]
+[material]
+kind = "linear_elastic"
+[loading]
+axial_strain = 0.01
+steps = 4
+[solver]
+rtol_force = 1e-12
+[outputs]
+fields = ["displacement", "eps_q"]
+every = 1
+figures = false
+vtk = false
+"""
+
+
+def test_a_material_without_chaos_is_refused(tmp_path):
+    """Linear elastic members, Newton converged to round-off: the perturbed first iterates
+    leave no trace, so the ensemble is refused, naming why (exit 2)."""
+    from conftest import femx
+    (tmp_path / "le.toml").write_text(LE)
+    r = femx("ensemble", tmp_path / "le.toml", "--members", "3", "--extra", "0",
+             "--out", tmp_path / "ens", ok=False)
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert "did not diverge" in r.stderr.splitlines()[-1], r.stderr
