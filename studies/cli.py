@@ -188,7 +188,7 @@ def _cmd_ensemble(args) -> int:
     overrides.setdefault("outputs.vtk", False)
     _, lines = study(args.scene, args.out, members=args.members, extra=args.extra,
                      overrides=overrides, checks=args.checks, power=args.power,
-                     realizations=args.realizations, log=lambda m: print(m, flush=True))
+                     variants=args.variants, realizations=args.realizations, log=lambda m: print(m, flush=True))
     print("\n".join(lines))
     print(f"ensemble: {Path(args.out) / 'ensemble.json'}")
     return 0
@@ -305,13 +305,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="folder: member-KK/, kept_out/, check/, "
                    "power/, realization/, ensemble.json, ensemble.md (existing runs are kept "
                    "or resumed)")
-    p.add_argument("--members", type=int, default=6, help="K members (at least 3)")
+    p.add_argument("--members", type=int, default=6, help="K members (at least 4)")
     p.add_argument("--extra", type=int, default=2,
                    help="perturbed runs kept out of the ensemble and judged (false fails)")
     p.add_argument("--checks", action="store_true", help="also judge the path variants that "
                    "should not matter: predictor, rtol_force x 29/30, Anderson - 1, serialized")
     p.add_argument("--power", action="store_true", help="also judge physics changes it must "
                    "fail: confining -1/-2/-3/-5 %%, and the incremental scheme")
+    p.add_argument("--variants", action="store_true", help="also judge the cheaper solver "
+                   "variants: secant along the iterate, noise-aware, both, rtol_force 0.05, 0.1")
     p.add_argument("--realizations", type=int, default=0,
                    help="also judge K other packing seeds (the physics scatter)")
     p.add_argument("--steps", type=int, default=0, help="only the first N load steps")

@@ -41,7 +41,8 @@ ALPHA = 0.01
 """Two-sided level of each quantity's prediction bound (fixed before any candidate)."""
 DEGENERATE = 1e-6
 """σ̂ below this fraction of a quantity's scale: the members did not diverge."""
-MIN_MEMBERS = 3
+MIN_MEMBERS = 4
+"""Fewest members of an ensemble (its leave-one-out check judges each against 3)."""
 
 
 class DegenerateEnsemble(ValueError):
@@ -261,11 +262,12 @@ class Tolerance:
     loo: list           # the members' leave-one-out deviations
 
 
-def tolerances(runs: list[RunQuantities], refuse_degenerate: bool = True) -> dict[str, Tolerance]:
+def tolerances(runs: list[RunQuantities], refuse_degenerate: bool = True,
+               minimum: int = MIN_MEMBERS) -> dict[str, Tolerance]:
     """Each quantity's σ̂ and bound T from the members' leave-one-out deviations."""
     k = len(runs)
-    if k < MIN_MEMBERS:
-        raise ValueError(f"an ensemble needs at least {MIN_MEMBERS} members, got {k}")
+    if k < minimum:
+        raise ValueError(f"an ensemble needs at least {minimum} members, got {k}")
     from scipy.stats import t as student
     ref = reference_of(runs)
     loo = [deviations(r, reference_of(runs[:i] + runs[i + 1:])) for i, r in enumerate(runs)]
@@ -455,7 +457,7 @@ def leave_one_out(ens: Ensemble) -> list[tuple[str, Verdict]]:
     out = []
     for i, name in enumerate(names):
         rest = runs[:i] + runs[i + 1:]
-        tol = tolerances(rest, refuse_degenerate=False)
+        tol = tolerances(rest, refuse_degenerate=False, minimum=MIN_MEMBERS - 1)
         rows = judge_quantities(runs[i], rest, tol)
         worst = max(rows, key=lambda r: r["distance"])
         out.append((name, Verdict(all(r["distance"] <= 1 for r in rows), worst["name"],
@@ -522,9 +524,21 @@ POWER = {
 }
 
 
+VARIANTS = {
+    # what the project built to be cheaper than the reference solver: re-judged unchanged
+    "secant-iterate": lambda sc: {"solver.secant": True, "solver.secant_mode": "iterate",
+                                  "solver.secant_floor": 0.05},
+    "noise-aware": lambda sc: {"solver.noise_every": 1},
+    "secant-iterate+noise": lambda sc: {"solver.secant": True, "solver.secant_mode": "iterate",
+                                        "solver.secant_floor": 0.05, "solver.noise_every": 1},
+    "rtol_force-0.05": lambda sc: {"solver.rtol_force": 0.05},
+    "rtol_force-0.1": lambda sc: {"solver.rtol_force": 0.1},
+}
+
+
 def study(scene_path, out, members: int = 6, extra: int = 2, overrides: dict | None = None,
-          checks: bool = False, power: bool = False, realizations: int = 0,
-          log=print) -> tuple[Ensemble, list[str]]:
+          checks: bool = False, power: bool = False, variants: bool = False,
+          realizations: int = 0, log=print) -> tuple[Ensemble, list[str]]:
     """Members, kept-out members and the chosen candidates of a scene, run (resumably) into
     ``out``; the ensemble measured from the members; every candidate judged. Returns the
     ensemble and the report's markdown lines (also ``out/ensemble.md``)."""
@@ -543,8 +557,9 @@ def study(scene_path, out, members: int = 6, extra: int = 2, overrides: dict | N
                            overrides, log=log, prefix="kept-out ")
     candidates = [(f"{n} (kept out)", f) for n, f in kept_out.items()]
     ref = {**overrides, "rve.update": "restore"}
-    for chosen, variants, what in ((checks, CHECKS, "check"), (power, POWER, "power")):
-        for name, change in (variants.items() if chosen else ()):
+    for chosen, table, what in ((power, POWER, "power"), (checks, CHECKS, "check"),
+                                (variants, VARIANTS, "variant")):
+        for name, change in (table.items() if chosen else ()):
             f = run_one(scene_path, out / what / name, {**ref, **change(base)}, log=log,
                         label=f"{what} {name}")
             candidates.append((f"{name} ({what})", f))
@@ -571,4 +586,10 @@ def report_lines(ens: Ensemble, judged: list[tuple[str, Verdict]]) -> list[str]:
              *verdict_table(judged), "",
              f"false fails: {len(fails)} of {len(exchangeable)} runs that should pass"
              + (f" ({', '.join(fails)})" if fails else "")]
+    power = [(n, v) for n, v in judged if "(power)" in n]
+    if power:
+        caught = [n.split(" (")[0] for n, v in power if not v.passed]
+        missed = [n.split(" (")[0] for n, v in power if v.passed]
+        lines += ["", f"power: FAILED (detected) {', '.join(caught) or 'none'}; passed (not "
+                  f"detected) {', '.join(missed) or 'none'}"]
     return lines

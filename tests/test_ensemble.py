@@ -72,8 +72,8 @@ def test_identical_members_are_refused():
 def test_too_few_members_and_a_run_that_stopped():
     rng = np.random.default_rng(3)
     runs = [synthetic(rng) for _ in range(4)]
-    with pytest.raises(ValueError, match="at least 3 members"):
-        E.tolerances(runs[:2])
+    with pytest.raises(ValueError, match="at least 4 members"):
+        E.tolerances(runs[:3])
     tol = E.tolerances(runs)
     short = synthetic(rng, n_steps=7)
     rows = E.judge_quantities(short, runs, tol)
@@ -135,7 +135,7 @@ def real(tmp_path_factory, packing_cache):
     from conftest import femx
     d = tmp_path_factory.mktemp("ensemble")
     (d / "scene.toml").write_text(SMALL)
-    r = femx("ensemble", d / "scene.toml", "--members", "3", "--extra", "1", "--out", d / "ens")
+    r = femx("ensemble", d / "scene.toml", "--members", "4", "--extra", "1", "--out", d / "ens")
     return d, r.stdout
 
 
@@ -143,13 +143,13 @@ def real(tmp_path_factory, packing_cache):
 def test_real_members_diverge_and_the_left_and_kept_out_pass(real):
     d, out = real
     ens = json.loads((d / "ens" / "ensemble.json").read_text())
-    assert len(ens["members"]) == 3
+    assert len(ens["members"]) == 4
     assert ens["divergence"][0] < ens["divergence"][-1] and ens["divergence"][-1] > 1e-3
     scenes = [(d / "ens" / f"member-0{k}" / "scene.toml").read_text().splitlines()
               for k in range(3)]
     changed = {a for k in (1, 2) for a, b in zip(scenes[0], scenes[k]) if a != b}
     assert changed and all(line.startswith("perturbation") for line in changed), changed
-    assert "false fails: 0 of 4" in out, out
+    assert "false fails: 0 of 5" in out, out
 
 
 @pytest.mark.slow
@@ -160,7 +160,7 @@ def test_a_physics_change_fails_with_exit_1(real):
     r = femx("compare", d / "ens" / "member-00", d / "other", "--ensemble", d / "ens",
              "--out", d / "cmp", ok=False)
     assert r.returncode == 1 and r.stdout.startswith("FAIL: worst quantity"), r.stdout + r.stderr
-    r = femx("compare", d / "ens" / "member-00", d / "ens" / "kept_out" / "member-03",
+    r = femx("compare", d / "ens" / "member-00", d / "ens" / "kept_out" / "member-04",
              "--ensemble", d / "ens", "--out", d / "cmp-pass")
     assert r.stdout.startswith("PASS"), r.stdout
 
@@ -190,7 +190,7 @@ def test_a_material_without_chaos_is_refused(tmp_path):
     leave no trace, so the ensemble is refused, naming why (exit 2)."""
     from conftest import femx
     (tmp_path / "le.toml").write_text(LE)
-    r = femx("ensemble", tmp_path / "le.toml", "--members", "3", "--extra", "0",
+    r = femx("ensemble", tmp_path / "le.toml", "--members", "4", "--extra", "0",
              "--out", tmp_path / "ens", ok=False)
     assert r.returncode == 2, r.stdout + r.stderr
     assert "did not diverge" in r.stderr.splitlines()[-1], r.stderr
