@@ -1,23 +1,17 @@
-"""The measured band: how far apart runs of the reference scheme are that should not differ.
+"""The measured band, retired in favour of the perturbed ensemble (studies/ensemble.py,
+docs/ensemble.md): what ``femxdem compare --band BAND_DIR`` still reads of a band folder made
+before, and the run cost studies/projection.py reads. ``femxdem band`` now runs ``femxdem
+ensemble``; no band is made any more.
 
-``femxdem band SCENE --out DIR`` runs the scene with the reference scheme (``rve.update =
-"restore"``) two or three times, changing only settings that should not matter — the
-members below, fixed here before any candidate is judged and never widened to let one pass —
-and records, for every pair of members, the largest and the mean |Δσ_a| over the curve (as a
-fraction of the peak) and the difference of the ε_q fields at the last common output step.
-The band is the worst pair. A candidate run (a faster scheme, a warm start) is within the band
-when its median distance to the members (per measure) is no larger than the band (``judge``).
-The median, not the worst: with three members, a run exchangeable with them (another run of
-the same scheme) has its largest distance to the members above the worst pair about half the
-time — measured: the authors' serialized transport, the same restore scheme, failed a
-worst-distance rule on the ε_q field (4.55 % against a 3.57 % band) and passes the median one.
-
-With ``--realizations K`` the same scene with K other packing seeds is run too: the
-realization spread, shown beside the band (physics, not numerics: it is not the band).
+A band folder holds ``band.json``: reference runs of a scene (``rve.update = "restore"``)
+that differ only in settings that should not matter and, for every pair of them, the largest
+and the mean |Δσ_a| over the curve (as a fraction of the peak) and the difference of the ε_q
+fields at the last common output step. The band is the worst pair. A candidate run is within
+the band when its median distance to the members (per measure) is no larger than the band
+(``judge``).
 """
 from __future__ import annotations
 
-import itertools
 import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -25,14 +19,6 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-# member name -> what it changes, from the scene's own values (immaterial by construction:
-# a tolerance 3 % tighter, an Anderson depth one less)
-MEMBERS = {
-    "reference": lambda sc: {},
-    "rtol_force-3%": lambda sc: {"solver.rtol_force": sc.solver.rtol_force * 29 / 30},
-    "anderson-1": lambda sc: {"solver.anderson": max(sc.solver.anderson - 1, 0)
-                              if sc.solver.anderson != 1 else 2},
-}
 WIDE_BAND = 0.03   # a band wider than this (of the peak) on the default scene is a finding
 
 
@@ -134,42 +120,6 @@ def _steps_of(run):
         return [int(k) for k in ds["step"].values if int(k) > 0]
 
 
-def make_band(scene_path, out, overrides: dict | None = None, realizations: int = 0,
-              log=print, provide=None) -> Band:
-    """Run the members (and realizations) into ``out``/NAME, resuming finished ones."""
-    from coupled.run import run_scene
-    from coupled.scene import load_scene
-    from rve_sampling.packing import packing_provider
-    from coupled.errors import UserError
-    out = Path(out)
-    base = load_scene(scene_path, overrides or {})
-    if not out.parent.is_dir():
-        raise UserError(f"--out {out}: folder {out.parent} does not exist", "create it first")
-    out.mkdir(exist_ok=True)
-    common = {**(overrides or {}), "rve.update": "restore"}
-    provide = provide or packing_provider(log=lambda m: None)
-    runs = {}
-    todo = [(name, make(base)) for name, make in MEMBERS.items()]
-    todo += [(f"seed+{k}", {"rve.seed": base.rve.seed + k}) for k in range(1, realizations + 1)]
-    for name, change in todo:
-        folder = out / name
-        runs[name] = folder
-        if (folder / "summary.json").exists():
-            log(f"band: {name} exists, kept")
-            continue
-        log(f"band: running {name} {change or ''}")
-        run_scene(load_scene(scene_path, {**common, **change}), folder, provide, overwrite=True,
-                  log=lambda m: log("  " + m) if m.startswith("step") else None)
-    members = {n: str(runs[n]) for n in MEMBERS}
-    pairs = [(a, b, distance(runs[a], runs[b])) for a, b in itertools.combinations(MEMBERS, 2)]
-    real = {n: str(f) for n, f in runs.items() if n not in MEMBERS}
-    spread = worst([distance(runs["reference"], f) for f in real.values()]) if real else None
-    band = Band(members, [(a, b, asdict(d)) for a, b, d in pairs], worst([d for *_, d in pairs]),
-                {n: run_cost(f) for n, f in runs.items()}, real, spread)
-    (out / "band.json").write_text(band.to_json())
-    return band
-
-
 def median(distances: list[Distance]) -> Distance:
     eqs = [x.eps_q for x in distances if x.eps_q is not None]
     return Distance(float(np.median([x.max_of_peak for x in distances])),
@@ -189,15 +139,6 @@ def judge(candidate, band: Band) -> tuple[bool, str, list[Distance]]:
             f"(band {100 * b.max_of_peak:.2f} %), mean {100 * far.mean_of_peak:.2f} % "
             f"(band {100 * b.mean_of_peak:.2f} %){eq}, median over {len(ds)} reference runs")
     return ok, line, ds
-
-
-def band_line(band: Band) -> str:
-    """One line: the band, its members and how many pairs it is the worst of."""
-    b = band.band
-    return (f"band (worst of {len(band.pairs)} pairs of reference runs: "
-            f"{', '.join(band.members)}): max {100 * b.max_of_peak:.2f} %, mean "
-            f"{100 * b.mean_of_peak:.2f} % of the peak"
-            + ("" if b.eps_q is None else f", ε_q {100 * b.eps_q:.2f} %"))
 
 
 def band_table(band: Band) -> list[str]:

@@ -1,26 +1,30 @@
 """Benchmark of the warm start (a learned Newton matrix): today's pure restore solver, the
-improved non-ML solver and the warm start side by side on one scene, judged with the band.
+improved non-ML solver and the warm start side by side on one scene, judged against the
+perturbed ensemble of the reference (studies/ensemble.py, docs/ensemble.md).
 
     .venv/bin/python studies/bench_surrogate.py --model MODEL.pt
         [--scene studies/scenes/bench.toml] [--steps 10] [--out runs/bench_surrogate]
-        [--set section.key=value ...]
+        [--members 4] [--set section.key=value ...]
 
 The model must be trained on data that does not come from these runs (e.g. restore logs of
-another packing seed: docs/surrogate.md). The band (studies/band.py) is that of
-studies/bench_coupled.py, and so are the folders of the first two variants: give both
-scripts the same ``--out`` and the runs are shared (a finished run is kept: the study
+another packing seed: docs/surrogate.md). The ensemble (OUT/ensemble, ``--members`` runs)
+is that of studies/bench_coupled.py, and so are the folders of the first two variants: give
+both scripts the same ``--out`` and the runs are shared (a finished run is kept: the study
 resumes). The warm start's folder is named after the model's data hash, so another model
 runs anew.
 
-  1. pure restore, today's solver (eq. 9 matrix, Anderson 4, extrapolated first iterate);
+  1. pure restore, today's solver (eq. 9 matrix, Anderson 4, extrapolated first iterate):
+     member 0 of the ensemble;
   2. the improved non-ML solver (secant along the iterate and noise-aware convergence,
      studies/bench_coupled.py variant 4);
   3. the warm start: 2 with the learned Newton matrix wherever the model is trusted (2's
      secant where it is not).
 
-Printed: rounds per load step, cut steps, DEM steps, worker seconds, wall per load step,
-the ratios to 1 and 2, the learned matrix's use (Gauss-point iterations shaped by it, and
-fall-backs), the band verdict, and the issue's targets. ``rounds_per_step.png``: the
+Printed: the verdict of each (``studies.ensemble.judge``: PASS/FAIL, the worst quantity and
+its distance in units of its tolerance), rounds per load step, cut steps, DEM steps, rounds
+per step and DEM steps as ratios to the members' median with their spread, worker seconds,
+wall per load step, the ratios to 1 and 2, the learned matrix's use (Gauss-point iterations
+shaped by it, and fall-backs), and the issue's targets. ``rounds_per_step.png``: the
 rounds each committed (sub)step took, for the three.
 """
 from __future__ import annotations
@@ -35,8 +39,9 @@ import numpy as np
 from coupled.run import run_scene
 from coupled.scene import load_scene
 from data_schema import read_records
-from studies.band import band_line, make_band
-from studies.bench_coupled import NOISE_AWARE, SECANT, TODAY, VARIANTS, row, slug
+from studies.bench_coupled import (NOISE_AWARE, SECANT, TODAY, VARIANTS, VERDICT_HEAD,
+                                   add_members_option, bench_ensemble, ensemble_lines,
+                                   member_zero, row, slug, verdict_cells)
 from studies.cli import first_steps, packing_provider, parse_overrides
 
 TARGETS = {"rounds vs 1": 0.5, "DEM steps vs 1": 0.5, "rounds vs 2": 0.8,
@@ -50,6 +55,7 @@ def main(argv=None) -> int:
     ap.add_argument("--scene", default=str(Path(__file__).parent / "scenes" / "bench.toml"))
     ap.add_argument("--steps", type=int, default=10, help="load steps to run (0: all)")
     ap.add_argument("--out", default="runs/bench_surrogate")
+    add_members_option(ap)
     ap.add_argument("--set", action="append", default=[], metavar="section.key=value",
                     help="scene overrides for every run (e.g. loading.test=pbc)")
     ap.add_argument("--json", help="write the table as JSON here too")
@@ -64,11 +70,10 @@ def main(argv=None) -> int:
     base = load_scene(a.scene, extra)
     common = {**extra, **first_steps(base, a.steps), **TODAY}
     say = lambda m: print("  " + m, flush=True)  # noqa: E731
-    print(f"== band: {a.scene}, first {common['loading.steps']} steps", flush=True)
-    band = make_band(a.scene, out / "band", common, log=say)
+    ens = bench_ensemble(a.scene, out, common, a.members)
     provide = packing_provider(log=lambda m: None)
     variants = [
-        (1, "pure restore, today's solver", Path(band.members["reference"]), {}, None),
+        (1, "pure restore, today's solver", member_zero(ens), {}, None),
         (2, "improved non-ML solver (iterate secant + noise-aware)",
          out / slug(VARIANTS[3][0]), {**SECANT, **NOISE_AWARE}, None),
         (3, "warm start: learned Newton matrix (+ the same; its secant where unsure)",
@@ -82,9 +87,9 @@ def main(argv=None) -> int:
             run_scene(load_scene(a.scene, {**common, **over}), folder, provide, overwrite=True,
                       predictor=pred, log=lambda m: say(m) if m.startswith("step") else None)
         summary = json.loads((folder / "summary.json").read_text())
-        rows.append({**row(k, name, folder, band), "predictor": summary.get("predictor"),
+        rows.append({**row(k, name, folder, ens), "predictor": summary.get("predictor"),
                      "worker_seconds": summary["time_breakdown"]["dem"]})
-    _print(rows, band, a, base, predictor)
+    _print(rows, ens, a, base, predictor)
     plot_rounds(rows, out / "rounds_per_step.png")
     print(f"\nwrote {out / 'rounds_per_step.png'}")
     if a.json:
@@ -102,31 +107,30 @@ def rounds_per_substep(folder) -> np.ndarray:
     return np.array([len(np.unique(it[steps == s])) for s in np.unique(steps)])
 
 
-def _print(rows, band, a, base, predictor) -> None:
+def _print(rows, ens, a, base, predictor) -> None:
     r1, r2 = rows[0], rows[1]
-    print("\n| variant | rounds / step | cut steps | DEM steps | rounds vs 1 / vs 2 | DEM steps vs 1 "
-          "/ vs 2 | worker s | s / load step (vs 1) | learned matrix: points shaped / "
-          "fall-backs | max / mean |Δσ_a| / peak, ε_q | band |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print(f"\n| variant | {VERDICT_HEAD} | rounds / step | cut steps | DEM steps | rounds vs 1 / "
+          "vs 2 | DEM steps vs 1 / vs 2 | worker s | s / load step (vs 1) | learned matrix: "
+          "points shaped / fall-backs |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         p = r["predictor"]
         use = "–" if not p else f"{p['learned_points']} / {p['fallback_points']}"
-        eq = "–" if r["eps_q"] is None else f"{100 * r['eps_q']:.2f} %"
-        print(f"| {r['k']}. {r['variant']} | {r['rounds_per_step']:.1f} | {r['cut_steps']} | "
+        print(f"| {r['k']}. {r['variant']} | {verdict_cells(r)} | "
+              f"{r['rounds_per_step']:.1f} | {r['cut_steps']} | "
               f"{r['dem_steps']} | {r['rounds'] / r1['rounds']:.2f} / {r['rounds'] / r2['rounds']:.2f} | "
               f"{r['dem_steps'] / r1['dem_steps']:.2f} / {r['dem_steps'] / r2['dem_steps']:.2f} | "
               f"{r['worker_seconds']:.0f} | {r['seconds_per_step']:.1f} "
-              f"({r['seconds_per_step'] / r1['seconds_per_step']:.2f}) | {use} | "
-              f"{100 * r['max_of_peak']:.2f} / {100 * r['mean_of_peak']:.2f} % / {eq} | "
-              f"{'PASS' if r['within_band'] else 'FAIL'} |")
-    print("\n" + band_line(band))
+              f"({r['seconds_per_step'] / r1['seconds_per_step']:.2f}) | {use} |")
+    print("\n".join(ensemble_lines(ens)))
     w = rows[2]
     got = {"rounds vs 1": w["rounds"] / r1["rounds"], "DEM steps vs 1": w["dem_steps"] / r1["dem_steps"],
            "rounds vs 2": w["rounds"] / r2["rounds"], "DEM steps vs 2": w["dem_steps"] / r2["dem_steps"],
            "wall vs 1": w["seconds_per_step"] / r1["seconds_per_step"]}
     print("targets of the warm start: " + ", ".join(
         f"{k} {v:.2f} (<= {TARGETS[k]}: {'met' if v <= TARGETS[k] else 'NOT met'})"
-        for k, v in got.items()) + f", band {'PASS' if w['within_band'] else 'FAIL'}")
+        for k, v in got.items()) + f", ensemble {'PASS' if w['passed'] else 'FAIL'} "
+        f"(worst: {w['worst_label']}, {w['distance']:.2f} × its tolerance)")
     print(f"model {predictor!r}; validation: {json.dumps(_short(predictor.validation))}")
     print(f"scene {a.scene} {' '.join(a.set)}, first {a.steps} load steps, "
           f"{base.specimen.elements} elements, {base.rve.particles}-particle RVEs")

@@ -157,24 +157,27 @@ def _cmd_dataset(args) -> int:
 
 def _cmd_compare(args) -> int:
     from .compare import compare
-    r = compare(args.pure, args.surrogate, args.out, overwrite=args.overwrite, band=args.band)
+    r = compare(args.pure, args.surrogate, args.out, overwrite=args.overwrite, band=args.band,
+                ensemble=args.ensemble)
     print(r["verdict"])
-    print(f"report: {Path(args.out) / 'report.html'}")
+    for line in r["notes"]:
+        print(line)
+    print(f"report: {Path(args.out) / 'report.html'}"
+          + "".join(f"\n  {Path(args.out) / f}" for f in r["figures"]))
     return 0 if r["ok"] else (1 if r["ok"] is False else 2)
 
 
 def _cmd_band(args) -> int:
-    from coupled.scene import load_scene
-    from .band import band_table, make_band
-    overrides = parse_overrides(args.set)
-    if args.steps:
-        base = load_scene(args.scene, overrides)
-        overrides.update(first_steps(base, args.steps))
-    band = make_band(args.scene, args.out, overrides, realizations=args.realizations,
-                     log=lambda m: print(m, flush=True))
-    print("\n".join(band_table(band)))
-    print(f"band: {Path(args.out) / 'band.json'}")
-    return 0
+    """The retired band: a note, then ``femxdem ensemble`` with the same scene, folder,
+    steps, realizations and overrides (``--members``, default 4)."""
+    argv = ["ensemble", args.scene, "--out", args.out, "--members", str(args.members),
+            "--steps", str(args.steps), "--realizations", str(args.realizations)]
+    for item in args.set:
+        argv += ["--set", item]
+    print(f"femxdem band is retired in favour of femxdem ensemble (docs/ensemble.md); "
+          f"running: femxdem {shlex.join(argv)}", file=sys.stderr, flush=True)
+    return _cmd_ensemble(build_parser().parse_args(argv, namespace=argparse.Namespace(
+        command="ensemble", argv=argv)))
 
 
 def _cmd_ensemble(args) -> int:
@@ -195,7 +198,7 @@ def _cmd_ensemble(args) -> int:
 
 
 def first_steps(base, steps: int) -> dict:
-    """Overrides for a benchmark or a band: the scene's first ``steps`` load steps (0: all)
+    """Overrides for a benchmark or an ensemble: the scene's first ``steps`` load steps (0: all)
     with the same increment size, and no figures, VTK or restart checkpoints."""
     return {**base.first_steps_loading(steps),
             "outputs.figures": False, "outputs.vtk": False, "outputs.checkpoint_every": 0}
@@ -288,18 +291,19 @@ def build_parser() -> argparse.ArgumentParser:
     sub.add_parser("train", help="train the warm start (a learned Newton matrix) on the secant pairs of "
                    "rve_solve records (femxdem train --help)")
 
-    p = sub.add_parser("band", help="the measured band: reference runs of a scene that differ "
-                       "only in settings that should not matter")
+    p = sub.add_parser("band", help="retired: runs femxdem ensemble with these arguments "
+                       "(docs/ensemble.md)")
     p.add_argument("scene")
     p.add_argument("--out", required=True)
     p.add_argument("--steps", type=int, default=0, help="only the first N load steps")
+    p.add_argument("--members", type=int, default=4, help="the ensemble's K members")
     p.add_argument("--realizations", type=int, default=0,
-                   help="also run K other packing seeds (the realization spread, shown beside)")
+                   help="also judge K other packing seeds (the physics scatter)")
     p.add_argument("--set", action="append", default=[], metavar="section.key=value")
     p.set_defaults(func=_cmd_band)
 
     p = sub.add_parser("ensemble", help="the reference as a distribution: K pure runs "
-                       "perturbed by 1e-9 of the confining pressure, tolerances per quantity, "
+                       "whose first Newton iterates are perturbed, tolerances per quantity, "
                        "and verdicts on the left-out, kept-out and chosen candidate runs")
     p.add_argument("scene")
     p.add_argument("--out", required=True, help="folder: member-KK/, kept_out/, check/, "
@@ -320,13 +324,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", default=[], metavar="section.key=value")
     p.set_defaults(func=_cmd_ensemble)
 
-    p = sub.add_parser("compare", help="report: a candidate run against a pure reference, "
-                       "judged with a band (exit 1 on FAIL)")
-    p.add_argument("pure", metavar="REFERENCE_RUN")
+    p = sub.add_parser("compare", help="report: a candidate run against the perturbed "
+                       "ensemble of the reference (exit 1 on FAIL)")
+    p.add_argument("pure", metavar="REFERENCE_RUN",
+                   help="the run drawn as the reference (with --ensemble: one of its members)")
     p.add_argument("surrogate", metavar="CANDIDATE_RUN")
     p.add_argument("--out", required=True)
+    p.add_argument("--ensemble", metavar="ENSEMBLE_DIR",
+                   help="a folder made by femxdem ensemble: the verdict (without it or "
+                   "--band: no verdict, exit 2)")
     p.add_argument("--band", metavar="BAND_DIR",
-                   help="a folder made by femxdem band (without it: no verdict, exit 2)")
+                   help="retired: a folder of the old femxdem band (--ensemble comes first)")
     _add_overwrite(p, "an existing comparison report in --out")
     p.set_defaults(func=_cmd_compare)
 

@@ -4,12 +4,13 @@ candidate with measured error rates (docs/ensemble.md).
 Past the peak the path of a coupled FEM×DEM run is chaotic: equally valid runs of the
 reference scheme differ by several % of the peak. So a candidate (a faster scheme, a warm
 start) is judged against an **ensemble**: K pure reference runs (``rve.update = "restore"``)
-of the scene that differ only by a seeded perturbation that cannot matter physically — the
-confining pressure scaled by ``1 + 1e-9·ξ_k`` (ξ_k standard normal, seeded by the scene seed
-and k; member 0 is the scene itself). 1e-4 Pa on 100 kPa is no physics, but it moves the
-first Newton iterate of every step by round-off, and the DEM's chaos grows that into the
-spread of the path (measured per step: :func:`divergence`). As ICON's probtest and CESM's
-ensemble consistency test do for weather and climate codes.
+of the scene that differ only by a seeded perturbation that cannot matter physically: every
+load step's first Newton iterate × (1 + 1e-3·ξ) per free DOF (ξ standard normal, seeded by
+the member's number k; member 0 is the scene itself). The first iterate is free — only the
+straight DEM solve at the converged increment commits — but a perturbed start ends Newton
+elsewhere inside its tolerance (the numerical scatter, before the peak) and the DEM's chaos
+grows any difference after it (measured per step: :func:`divergence`). As ICON's probtest and
+CESM's ensemble consistency test do for weather and climate codes.
 
 Quantities of interest (compression positive, as the paper): the σ_a and ε_v curves at the
 load-step ends, before and after the ensemble's peak; the peak σ_a, the strain at the peak,
@@ -31,6 +32,7 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import asdict, dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -85,11 +87,12 @@ def run_one(scene_path, folder: Path, overrides: dict, log=print, provide=None,
     from rve_sampling.packing import packing_provider
     folder = Path(folder)
     summary = folder / "summary.json"
-    if summary.exists() and json.loads(summary.read_text()).get("completed"):
+    scene = load_scene(scene_path, overrides)
+    same = (folder / "scene.toml").exists() and (folder / "scene.toml").read_text() == scene.to_toml()
+    if same and summary.exists() and json.loads(summary.read_text()).get("completed"):
         log(f"{label or folder.name}: finished, kept")
         return folder
-    scene = load_scene(scene_path, overrides)
-    resume = (folder / "checkpoint" / "state.npz").exists() and not summary.exists()
+    resume = same and (folder / "checkpoint" / "state.npz").exists() and not summary.exists()
     log(f"{label or folder.name}: {'resuming' if resume else 'running'} "
         f"{', '.join(f'{k}={v}' for k, v in overrides.items())}")
     provide = provide or packing_provider(log=lambda m: None)
@@ -139,6 +142,8 @@ def _band_thickness_variance(xyz, eps_q, fit) -> float:
     """ε_q-weighted variance of the band points' distance to the fitted plane (a uniform slab
     of width w has w²/12)."""
     sel = eps_q > fit["threshold"]
+    if sel.sum() < 3:       # the selection fit_band made the plane from
+        sel = eps_q >= fit["threshold"]
     if sel.sum() < 4:
         return float("nan")
     d = (xyz[sel] - fit["centre"]) @ fit["normal"]
@@ -206,7 +211,7 @@ def reference_of(runs: list[RunQuantities]) -> Reference:
 
     def mean_of(key):
         v = [b[key] for b in bands]
-        return float(np.mean(v)) if len(bands) == len(runs) and np.all(np.isfinite(v)) else None
+        return float(np.mean(v)) if len(bands) == len(runs) and np.isfinite(v).all() else None
     eq = np.mean(eqs, axis=0) if len(eqs) == len(runs) else None
     return Reference(strain, sig, np.mean([r.eps_v for r in runs], axis=0), i, float(sig[i]),
                      eq, float(eq.max()) if eq is not None else None,
@@ -239,7 +244,8 @@ def deviations(run: RunQuantities, ref: Reference) -> dict[str, float]:
         eq = 100 / ref.eps_q_max
         out["eps_q_field"] = eq * rms(run.eps_q - ref.eps_q)
         out["eps_q_max"] = eq * (float(run.eps_q.max()) - ref.eps_q_max)
-        if run.band is not None and ref.band_angle is not None and np.isfinite(run.band["angle"]):
+        if (run.band is not None and ref.band_angle is not None and ref.band_width is not None
+                and np.isfinite([run.band["angle"], run.band["width"]]).all()):
             out["band_angle"] = run.band["angle"] - ref.band_angle
             out["band_width"] = run.band["width"] - ref.band_width
     return out
@@ -324,8 +330,13 @@ class Ensemble:
                    {n: asdict(t) for n, t in tol.items()}, divergence(runs), costs,
                    dict(overrides or {}))
 
-    def runs(self) -> list[RunQuantities]:
+    @cached_property
+    def _runs(self) -> list[RunQuantities]:
         return [read_quantities(f) for f in self.members.values()]
+
+    def runs(self) -> list[RunQuantities]:
+        """The members' quantities (read once)."""
+        return self._runs
 
     def save(self, folder) -> Path:
         p = Path(folder) / "ensemble.json"
@@ -338,7 +349,10 @@ class Ensemble:
         p = Path(folder) / "ensemble.json"
         if not p.exists():
             raise UserError(f"{folder}: no ensemble.json", "make one with femxdem ensemble")
-        return cls(**json.loads(p.read_text()))
+        d = json.loads(p.read_text())
+        # members live in the ensemble's folder: found there by name, wherever it moved
+        d["members"] = {n: str(Path(folder) / Path(f).name) for n, f in d["members"].items()}
+        return cls(**d)
 
     def cost_summary(self) -> dict:
         """Median and range over the members of rounds per step, DEM steps, cut steps."""
@@ -391,10 +405,11 @@ class Verdict:
     def line(self) -> str:
         q = BY_NAME[self.worst]
         r = next(x for x in self.rows if x["name"] == self.worst)
+        out = sum(x["distance"] > 1 for x in self.rows)
         return (f"{'PASS' if self.passed else 'FAIL'}: worst quantity {q.label}: "
                 f"{r['deviation']:+.3g} {q.unit} = {self.distance:.2f} × its tolerance "
-                f"({r['bound']:.3g} {q.unit}; {len(self.rows)} quantities within "
-                f"t-bounds of the ensemble)")
+                f"({r['bound']:.3g} {q.unit}); {out} of {len(self.rows)} quantities outside "
+                "the ensemble's tolerance")
 
 
 def judge_quantities(cand: RunQuantities, runs: list[RunQuantities],
@@ -461,7 +476,7 @@ def leave_one_out(ens: Ensemble) -> list[tuple[str, Verdict]]:
         rows = judge_quantities(runs[i], rest, tol)
         worst = max(rows, key=lambda r: r["distance"])
         out.append((name, Verdict(all(r["distance"] <= 1 for r in rows), worst["name"],
-                                  worst["distance"], rows, {})))
+                                  worst["distance"], rows, cost_ratio(ens.costs[name], ens))))
     return out
 
 

@@ -67,11 +67,14 @@ def femx(*args, ok=True):
 
 
 @pytest.fixture(scope="session")
-def band(tmp_path_factory, packing_cache):
-    """The measured band of the small scene of tests/test_coupled_run.py: (folder, scene)."""
+def ensemble(tmp_path_factory, packing_cache):
+    """The perturbed ensemble (``femxdem ensemble``: 4 members, none kept out) of the small
+    scene of tests/test_coupled_run.py, its first two load steps (up to the peak: a perturbed
+    member of its three steps stops in the third, 60-particle RVEs past the peak): (folder
+    holding ens/, scene)."""
     from test_coupled_run import scene
-    d = tmp_path_factory.mktemp("band")
-    sc = scene(d, backend="local", workers=2)
-    r = femx("band", sc, "--out", d / "band")
-    assert "band (worst pair)" in r.stdout
+    d = tmp_path_factory.mktemp("ensemble")
+    sc = scene(d, strain=0.004, steps=2, backend="local", workers=2)
+    r = femx("ensemble", sc, "--members", "4", "--extra", "0", "--out", d / "ens")
+    assert (d / "ens" / "ensemble.json").exists(), r.stdout
     return d, sc
