@@ -25,6 +25,7 @@ from data_schema import writing
 
 from .fem import (LinearElastic, Solver, SolverOptions, axial_loading, cube_mesh,
                   cylinder_mesh, platen_bc)
+from .fem.records import solve_equivalents
 from .outputs import RunOutputs
 from .log_hook import SolveLog
 from .pool import Assignment, RVEOptions, RVEPool, make_backend, state_file
@@ -168,9 +169,12 @@ class Run:
         solves = self.model.stats().solves
         rate = f" | {solves / max(el, 1e-9):.1f} RVE solves/s" if solves else ""
         sub = f" (sub-step {rec.substep}, {rec.fraction:.3g})" if rec.fraction < 1 else ""
+        # the step's cost so far in full-solve equivalents (its sub-steps, failed attempts)
+        eq = solve_equivalents([r for r in self.solver.records if r.step == rec.step])
+        cost = f" cost={eq:.2f} solves" if eq is not None else ""
         self.log(f"step {rec.step:4d}/{n_steps}{sub}: eps_a={100 * rec.axial_strain:6.3f}% "
                  f"sigma_a={rec.nominal_axial_stress / 1e3:8.2f} kPa  newton={rec.iterations} "
-                 f"res={rec.force_residuals[-1] if rec.force_residuals else 0:.2e}{rate} "
+                 f"res={rec.force_residuals[-1] if rec.force_residuals else 0:.2e}{cost}{rate} "
                  f"| ETA {_hms(eta)}")
 
     # -- main loop
@@ -255,6 +259,12 @@ class Run:
         st = self.model.stats()
         log_s = self.solve_log.seconds if self.solve_log else 0.0
         fem = max(0.0, t_solver - self._pool_in_solver - log_s)
+        steps = {}   # load step -> its committed sub-steps (completed steps only)
+        for r in recs:
+            steps.setdefault(r.step, []).append(r)
+        steps = {k: v for k, v in steps.items() if v[-1].completes_step}
+        per_step = [solve_equivalents(v) for v in steps.values()]
+        known = [e for e in per_step if e is not None]
         return {
             "scene": self.scene.scene.name,
             "completed": failure is None and bool(recs) and recs[-1].step == self.scene.load_steps,
@@ -267,6 +277,17 @@ class Run:
             "newton_iterations": [r.iterations for r in recs],
             "newton_residuals": [[float(f) for f in r.force_residuals] for r in recs],
             "trials_total": self.solver.trials_total,
+            # cost in full-solve equivalents: per load step, the DEM steps of all its solves
+            # (every attempt and sub-step) over those of one straight solve of every RVE at
+            # its committed increments (None without DEM)
+            "solve_equivalents": per_step,
+            "solve_equivalents_per_step": sum(known) / len(known) if known else None,
+            "failed_attempt_rounds": sum(r.failed_rounds for r in recs),
+            "failed_attempt_rounds_per_step": [sum(r.failed_rounds for r in v)
+                                               for v in steps.values()],
+            "cheap_rounds": sum(r.cheap_rounds for r in recs),
+            "confirm_residuals": [[float(f) for f in r.confirm_residuals] for r in recs],
+            "stall_stops": self.solver.stall_stops,
             "restores": st.restores,
             "predictor": None if self.solver.newton_matrix is None else {
                 "model": self.solver.newton_matrix.path,
@@ -332,7 +353,9 @@ def solver_options(scene: Scene) -> SolverOptions:
                          anderson_noise=sv.anderson_noise,
                          anderson_restart=sv.anderson_restart, noise_seed=scene.scene.seed,
                          perturbation=sv.perturbation,
-                         perturbation_seed=sv.perturbation_seed)
+                         perturbation_seed=sv.perturbation_seed,
+                         trial_rate=sv.trial_rate, stall_cut=sv.stall_cut,
+                         two_pass=sv.two_pass)
 
 
 def rve_options(scene: Scene) -> RVEOptions:

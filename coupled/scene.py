@@ -18,6 +18,7 @@ from typing import Any
 
 from .dem.rve import DIAGNOSTICS
 from .fem.newton import SolverOptions, load_schedule
+from .fem.options import PREDICTORS
 
 
 class SceneError(ValueError):
@@ -166,8 +167,10 @@ SECTIONS: dict[str, list[Key]] = {
         Key("max_cuts", "int", _SOLVER.max_cuts, "halvings of a step that does not converge; <= 20 (a step "
             "halved 20 times is 1e-6 of itself)", lo=0, hi=20),
         Key("predictor", "str", _SOLVER.predictor, "first Newton iterate of a step: the previous "
-            "step's increment scaled ('extrapolate') or the committed tangent ('tangent', as "
-            "the authors)", choices=("extrapolate", "tangent")),
+            "step's increment scaled ('extrapolate'), the committed tangent ('tangent', as "
+            "the authors), or one linear solve with every Gauss point's committed tangent "
+            "softened along its last committed increment by that increment's secant "
+            "('secant'; 'extrapolate' at the first step)", choices=PREDICTORS),
         Key("perturbation", "float", _SOLVER.perturbation, "an ensemble member's seeded "
             "perturbation of each step's first Newton iterate (every free DOF × (1 + "
             "perturbation·ξ)): no physics, it reveals the path's scatter (femxdem ensemble; "
@@ -206,6 +209,23 @@ SECTIONS: dict[str, list[Key]] = {
             "the noise and regularize the mixing with σ̂²"),
         Key("anderson_restart", "float", _SOLVER.anderson_restart, "restart the Anderson history when the residual "
             "rises by more than this factor (0: never)", lo=0.0, hi=10.0),
+        Key("trial_rate", "float", _SOLVER.trial_rate, "cheap rounds: Newton's rounds run the "
+            "RVEs at trial_rate × rve.steps_per_strain DEM steps per unit strain (from the "
+            "same start-of-step state); when a cheap round converges, or the cheap tail "
+            "stalls (solver.stagnation), that (best) iterate is solved once more at the "
+            "scene's rate and commits if it converges, else Newton goes on at the scene's "
+            "rate from it: what commits is always a solve at the scene's rate. 1: off",
+            positive=True, hi=1.0),
+        Key("stall_cut", "bool", _SOLVER.stall_cut, "stop a Newton attempt as soon as its tail "
+            "stalls (solver.stagnation rounds without progress, outside the noise band) "
+            "instead of after max_iterations, while a cut is left (a step's last attempt "
+            "has all its rounds), and start the halved sub-step from that attempt's best "
+            "iterate scaled to it"),
+        Key("two_pass", "bool", _SOLVER.two_pass, "the cheap rounds (at solver.trial_rate) "
+            "continue from the previous round's RVE states: each RVE applies only the "
+            "correction (DEM steps in proportion to it); the converged (or stalled) iterate "
+            "is then solved straight from the start-of-step state at the scene's rate, as "
+            "with trial_rate, and commits if it converges. Needs rve.update = 'restore'"),
     ],
     "parallel": [
         Key("backend", "str", "local", "where RVEs live: local processes, MPI ranks, or this "
@@ -572,8 +592,15 @@ def _check_parallel_and_outputs(d):
             _fail("outputs", "fields", f"{dem_only} need material.kind = 'dem'")
 
 
+def _check_solver(d):
+    if d["solver"]["two_pass"] and d["material"]["kind"] == "dem" and \
+            d["rve"]["update"] != "restore":
+        _fail("solver", "two_pass", f"needs rve.update = 'restore' (a straight re-solve "
+              f"commits), got rve.update = {d['rve']['update']!r}")
+
+
 _CROSS_CHECKS = (_check_specimen, _check_rve, _check_weak_zone, _check_loading, _check_effects,
-                 _check_parallel_and_outputs)
+                 _check_parallel_and_outputs, _check_solver)
 
 
 # --------------------------------------------------------------------------- documents

@@ -25,6 +25,12 @@ def steps_for_increment(grad_du: np.ndarray, steps_per_strain: float, min_steps:
     return max(int(min_steps), int(math.ceil(steps_per_strain * float(np.max(np.abs(grad_du))))))
 
 
+def solve_steps(grad_du: np.ndarray, steps_per_strain: float, min_steps: int) -> int:
+    """The DEM steps one straight solve of ∇Δu costs (:meth:`coupled.dem.rve.RVE.
+    apply_increment`): ns, and the one step that completes the cell."""
+    return steps_for_increment(grad_du, steps_per_strain, min_steps) + 1
+
+
 def matrix_root_increment(g: np.ndarray, n: int) -> np.ndarray:
     """A with (I + A)^n = I + g: exp(log(I + g)/n) − I by series for the small increments of a
     load step (scipy's fractional_matrix_power costs ~2 ms; this ~20 µs), scipy otherwise."""

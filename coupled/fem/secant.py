@@ -80,7 +80,7 @@ def soften_iterate(D: np.ndarray, h: np.ndarray, s: np.ndarray, y: np.ndarray,
     committed pair (s, y): D_N = D − (1 − α)(D:h)⊗(h:D)/(h:D:h), α = clip(s:y / s:D:s,
     floor, 1). Unlike :func:`soften_along`, a ratio below ``floor`` (the peak, softening)
     is applied at the floor rather than ignored: the solver's rise guard
-    (coupled.fem.newton.SOFTENED_RISE) drops a matrix whose correction made things worse."""
+    (coupled.fem.matrices.SOFTENED_RISE) drops a matrix whose correction made things worse."""
     ratio, ok = _secant_ratio(D, s, y)
     ok &= np.abs(s).reshape(len(s), -1).max(axis=1) > 0
     return _soften(D, h, np.where(ok, np.clip(ratio, floor, 1.0), 1.0))
@@ -127,16 +127,23 @@ class SecantPairs:
                 return D
             return soften_iterate(D, symmetric(H), *self.committed, self.floor)
         scale = max((float(np.abs(H).max()) for H, _ in self.trials[-1:]), default=0.0)
+        D = self.along_committed(D)
         if self.committed is not None:
-            s, y = self.committed
-            size = np.abs(s).reshape(len(s), -1).max(axis=1)
-            D = soften_along(D, s, y, self.floor, valid=size > 0)
-            scale = scale or float(size.max())
+            scale = scale or float(np.abs(self.committed[0]).max())
         for (H0, s0), (H1, s1) in zip(self.trials[:-1], self.trials[1:]):
             s = symmetric(H1 - H0)
             size = np.abs(s).reshape(len(s), -1).max(axis=1)
             D = soften_along(D, s, s1 - s0, self.floor, valid=size >= self.min_rel * scale)
         return D
+
+    def along_committed(self, D: np.ndarray) -> np.ndarray:
+        """D softened along every point's last committed increment by that increment's
+        secant (:func:`soften_along`: pairs below ``floor`` leave D); D before any commit."""
+        if self.committed is None:
+            return D
+        s, y = self.committed
+        size = np.abs(s).reshape(len(s), -1).max(axis=1)
+        return soften_along(D, s, y, self.floor, valid=size > 0)
 
     def state(self) -> dict:
         c = self.committed

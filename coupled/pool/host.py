@@ -59,6 +59,43 @@ def state_file(folder, gauss_point: int) -> Path:
     return Path(folder) / f"gp{gauss_point:06d}.yade"
 
 
+def trial_payload(increments: dict, scale: float, rate: float = 1.0,
+                  incremental: bool = False) -> tuple:
+    """A trial round's payload for one shard: (increments, scale), and how a cheap round of
+    the solver asks it when it does: the DEM rate (rate × rve.steps_per_strain) and whether
+    a correction from the point's previous trial state may answer it (two-pass rounds)."""
+    if rate == 1.0 and not incremental:
+        return (increments, scale)
+    return (increments, scale, float(rate), bool(incremental))
+
+
+def trial_mode(payload) -> tuple[float, bool]:
+    """(the DEM rate, corrections asked) of a trial payload; (1, False): a straight round."""
+    return ((float(payload[2]), bool(payload[3] if len(payload) > 3 else False))
+            if len(payload) > 2 else (1.0, False))
+
+
+def trial_action(prev, prev_rate: float, prev_path: bool, g, scale: float, rate: float,
+                 incremental: bool, options: RVEOptions) -> str:
+    """How a point answers a trial ∇Δu = g (the host and the fork snapshot decide alike):
+    'first' (its first trial of the step, from the committed state), 'repeat' (the same
+    trial again), 'correct' (the correction from its previous trial's state) or 'restore'
+    (back to the start of the step, then g). Corrections answer where rve.update =
+    'incremental' or the round asks them, at the same rate and for a correction at most
+    restore_ratio·scale (a cut step restores). A straight round never repeats a state
+    reached by corrections (``prev_path``): it restores, and so does a change of rate (a
+    path mixing rates is a straight solve at neither)."""
+    if prev is None:
+        return "first"
+    corrections = options.update == "incremental" or incremental
+    same_rate = rate == prev_rate
+    if same_rate and np.array_equal(g, prev) and (corrections or not prev_path):
+        return "repeat"
+    if corrections and same_rate and np.abs(g - prev).max() <= options.restore_ratio * scale:
+        return "correct"
+    return "restore"
+
+
 def correction(g_new: np.ndarray, g_old: np.ndarray) -> np.ndarray:
     """δ with (I + δ)(I + ∇Δu_old) = I + ∇Δu_new: the increment from the previous trial."""
     eye = np.eye(3)
@@ -82,9 +119,11 @@ class RVEHost:
         self.extra_seconds = {}   # fork: gauss point -> its share of the fork (a restore)
         self.rves = {}        # gauss point -> RVE
         self.applied = {}     # gauss point -> ∇Δu the RVE holds since the start of the step
+        self.rates = {}       # gauss point -> the DEM rate of its last trial (1: the scene's)
         self.last = {}        # gauss point -> the last trial's result
         # since the last in-memory checkpoint: the increments of the committed steps (replayed
-        # after a restore) and those of the current step; commits since that checkpoint
+        # after a restore) and those of the current step, each with its DEM rate; commits
+        # since that checkpoint
         self.replay, self.pending, self.since_checkpoint = {}, {}, 0
         self.options = RVEOptions()
         self.restores = 0
@@ -116,6 +155,7 @@ class RVEHost:
         if not self.snapshots:    # fork: the snapshot process is the checkpoint
             self.rves[gp].checkpoint()
         self.applied[gp], self.replay[gp], self.pending[gp] = None, [], []
+        self.rates[gp] = 1.0
 
     def _restore(self, gp) -> int:
         """Back to the start of the step: the checkpoint, then the committed increments since
@@ -130,7 +170,7 @@ class RVEHost:
         rve.restore()
         self.restores += 1
         t0 = time.perf_counter()
-        steps = sum(rve.apply_increment(d) for d in self.replay[gp])
+        steps = sum(rve.apply_increment(d, r) for d, r in self.replay[gp])
         if self.replay[gp]:
             self.stepping += time.perf_counter() - t0
         return steps
@@ -139,22 +179,33 @@ class RVEHost:
         """This process was just forked from the snapshot: every RVE is at the start of the
         step. The points of ``fresh`` are restored (their next trial solves anew; the fork,
         ``seconds``, was their restore and is shared among them); the other points of
-        ``applied`` (gauss point -> the ∇Δu of its last trial this step) are brought back to
-        that trial's state by solving it again: the same operations from the same state, the
+        ``applied`` (gauss point -> (the ∇Δu of its last trial this step, its DEM rate, the
+        increments and rates that reached it: :meth:`path_of`)) are brought back to that
+        trial's state by applying them again: the same operations from the same state, the
         same numbers bit for bit (DEM stepping this host counts, no DEM solve of a round)."""
         share = seconds / max(1, len(fresh))
-        for gp, g in applied.items():
+        for gp, (g, rate, steps) in applied.items():
             self.applied[gp] = np.array(g, float)
+            self.rates[gp] = rate
+            self.pending[gp] = list(steps)   # (its trial restores: the path only decides it)
             if gp in fresh:
                 self.at_start.add(gp)
                 self.extra_seconds[gp] = share
                 continue
             t0 = time.perf_counter()
-            res = self.rves[gp].solve(g)
-            self.stepping += res.step_seconds
-            self.pending[gp] = [self.applied[gp]]
+            rve = self.rves[gp]
+            for d, r in steps[:-1]:      # a trial reached by corrections: its whole path
+                rve.apply_increment(d, r)
+            t1 = time.perf_counter()
+            res = rve.solve(steps[-1][0], rate=steps[-1][1])
+            self.stepping += (t1 - t0) + res.step_seconds
             self.last[gp] = TrialResult(res.stress, res.tangent, res.dem_steps,
                                         time.perf_counter() - t0, res.step_seconds, self.worker)
+
+    def path_of(self, points) -> dict:
+        """The increments (and their DEM rates) that took each point to its last trial this
+        step: one straight solve, or a solve and the corrections after it."""
+        return {gp: list(self.pending[gp]) for gp in points}
 
     def cmd_save(self, folder) -> dict:
         for gp, rve in self.rves.items():
@@ -195,31 +246,38 @@ class RVEHost:
         unload the packing), which restores. Incremental runs keep an in-memory checkpoint
         only every ``checkpoint_every`` commits (each costs as much as ~80 DEM steps); a
         restore replays the committed increments since it.
+
+        A cheap round of the solver (:func:`trial_payload`) runs at rate × steps_per_strain,
+        and may ask for corrections from the previous trial's state (two-pass rounds) under
+        update = 'restore' too; :func:`trial_action` decides each point's answer.
         """
-        increments, scale = payload
+        increments, scale = payload[:2]
+        rate, incremental = trial_mode(payload)
         out = {}
         for gp, g in increments.items():
             rve, prev = self.rves[gp], self.applied[gp]
-            if prev is not None and np.array_equal(g, prev):
+            action = trial_action(prev, self.rates[gp], len(self.pending[gp]) > 1, g, scale,
+                                  rate, incremental, self.options)
+            if action == "repeat":
                 last = self.last[gp]             # the same trial again: nothing to do
                 out[gp] = TrialResult(last.stress, last.tangent, 0, 0.0, 0.0, self.worker,
                                       repeated=True)
                 continue
             replayed, restored = 0, False
             t0 = time.perf_counter() - self.extra_seconds.pop(gp, 0.0)
-            if prev is None:
+            if action == "first":
                 applied = g
-            elif self.options.update == "incremental" and \
-                    np.abs(g - prev).max() <= self.options.restore_ratio * scale:
+            elif action == "correct":
                 applied = correction(g, prev)
             else:
                 replayed, restored = self._restore(gp), True
                 self.pending[gp] = []
                 applied = g
-            res = rve.solve(applied)
+            res = rve.solve(applied, rate=rate)
             self.stepping += res.step_seconds
-            self.pending[gp].append(applied)
+            self.pending[gp].append((applied, rate))
             self.applied[gp] = g.copy()
+            self.rates[gp] = rate
             self.last[gp] = out[gp] = TrialResult(
                 res.stress, res.tangent, res.dem_steps + replayed, time.perf_counter() - t0,
                 res.step_seconds, self.worker, restored=restored)
@@ -251,8 +309,11 @@ class RVEHost:
 
     def cmd_solve_serialized(self, payload) -> dict[int, SerializedSolve]:
         """items: (gauss point, scene bytes or None to start from the packing file, packing,
-        ∇Δu or None for no deformation, want diagnostics)."""
-        options, items = payload
+        ∇Δu or None for no deformation, want diagnostics); a third payload entry: the DEM
+        rate of the solves. Every solve starts from the scene it is sent (the committed
+        state): corrections are not asked here."""
+        options, items = payload[:2]
+        rate = float(payload[2]) if len(payload) > 2 else 1.0
         self.options = options
         out = {}
         for gp, blob, packing, g, want_diag in items:
@@ -266,7 +327,7 @@ class RVEHost:
             if g is None:
                 stress, tangent = rve.stress_and_tangent()
             else:
-                res = rve.solve(g)
+                res = rve.solve(g, rate=rate)
                 self.stepping += res.step_seconds
                 stress, tangent = res.stress, res.tangent
                 result = TrialResult(stress, tangent, res.dem_steps, time.perf_counter() - t0,

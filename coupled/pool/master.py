@@ -24,8 +24,9 @@ from pathlib import Path
 import numpy as np
 
 from ..constitutive import Material, MaterialStats, Response
+from ..dem.increment import solve_steps
 from .backends import Backend, WorkerDied
-from .host import Assignment, RVEOptions, state_file
+from .host import Assignment, RVEOptions, state_file, trial_payload
 
 TRANSPORTS = ("resident", "serialized")
 
@@ -114,9 +115,10 @@ class ResidentTransport:
         return self.dispatch.round("load", [(self.options, self._shard(s))
                                             for s in self.dispatch.shards])
 
-    def trial(self, increments: dict, scale: float) -> dict:
-        payloads = [({int(g): increments[g] for g in s if int(g) in increments}, scale)
-                    for s in self.dispatch.shards]
+    def trial(self, increments: dict, scale: float, rate: float = 1.0,
+              incremental: bool = False) -> dict:
+        payloads = [trial_payload({int(g): increments[g] for g in s if int(g) in increments},
+                                  scale, rate, incremental) for s in self.dispatch.shards]
         res = self.dispatch.round("trial", payloads)
         self.journal.append(("trial", payloads))
         return res
@@ -158,9 +160,10 @@ class SerializedTransport:
         self.pending = None
         dispatch.on_restart = lambda w: None   # stateless workers: repeating the round is enough
 
-    def _solve(self, increments: dict, blobs: dict, diagnostics=False) -> dict:
+    def _solve(self, increments: dict, blobs: dict, diagnostics=False, rate=1.0) -> dict:
         payloads = [(self.options, [(int(g), blobs[g], self.assignments[g].packing,
-                                     increments.get(int(g)), diagnostics) for g in s])
+                                     increments.get(int(g)), diagnostics) for g in s],
+                     *(() if rate == 1.0 else (float(rate),)))
                     for s in self.dispatch.shards]
         return self.dispatch.round("solve_serialized", payloads)
 
@@ -169,8 +172,10 @@ class SerializedTransport:
         self.blobs = {g: r.blob for g, r in res.items()}
         return {g: r.state for g, r in res.items()}
 
-    def trial(self, increments: dict, scale: float) -> dict:
-        res = self._solve(increments, self.blobs)
+    def trial(self, increments: dict, scale: float, rate: float = 1.0,
+              incremental: bool = False) -> dict:
+        # every solve starts from the committed scene: corrections are not possible here
+        res = self._solve(increments, self.blobs, rate=rate)
         self.pending = {g: r.blob for g, r in res.items()}
         return {g: r.result for g, r in res.items()}
 
@@ -238,18 +243,33 @@ class RVEPool(Material):
     # -- constitutive interface
     def trial(self, grad_du: np.ndarray) -> Response:
         """Every point's response to its ∇Δu."""
+        return self.cheap_trial(grad_du)
+
+    def cheap_trial(self, grad_du: np.ndarray, rate: float = 1.0,
+                    incremental: bool = False) -> Response:
+        """Every point's response to its ∇Δu at rate × rve.steps_per_strain DEM steps per
+        unit strain, answered by the correction from the point's previous trial state where
+        ``incremental`` (and the correction is small: coupled.pool.host.trial_action). A
+        trial at another rate than the point's last restores, and a straight one (``trial``)
+        never repeats a state reached by corrections: the next ``trial`` is a straight
+        solve from the start of the step (update = 'restore')."""
         grad_du = np.asarray(grad_du, float)
         n = self.n_points
         if grad_du.shape != (n, 3, 3):
             raise ValueError(f"grad_du must have shape ({n}, 3, 3), got {grad_du.shape}")
         scale = float(np.abs(grad_du).max())  # a cut step shrinks it: then restore
-        res = self.transport.trial({g: grad_du[g] for g in range(n)}, scale)
+        res = self.transport.trial({g: grad_du[g] for g in range(n)}, scale, rate, incremental)
         self.timing.count(res.values())
         stress, tangent = self._stress.copy(), self._tangent.copy()
         for g, r in res.items():
             stress[g], tangent[g] = r.stress, r.tangent
         self._last_trial = (grad_du, stress, tangent)
         return Response(stress, tangent, solves=res)
+
+    def straight_dem_steps(self, grad_du: np.ndarray) -> int:
+        """The DEM steps of one straight solve of every point at its ∇Δu, at the scene's rate."""
+        o = self.options
+        return sum(solve_steps(g, o.steps_per_strain, o.min_steps) for g in np.asarray(grad_du))
 
     def commit(self) -> None:
         if self._last_trial is None:

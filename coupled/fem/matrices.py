@@ -1,0 +1,75 @@
+"""The Newton matrix and its linear solve (mixed into :class:`~coupled.fem.newton.Solver`):
+eq. 9, softened by the secant (coupled.fem.secant) or replaced by a learned matrix where it
+is trusted (the warm start), floored by the isotropic part of the initial tangent; K δ = R
+by the linear solver of coupled.fem.linear."""
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import LinearSolverError
+from .linear import LinearSolveFailed, solve_linear
+
+
+SOFTENED_RISE = 1.2
+"""A softened Newton matrix (learned, or the "iterate" secant) whose correction raised the
+residual by more than this factor is dropped for the rest of the attempt."""
+
+
+def isotropic_part(tangent: np.ndarray) -> np.ndarray:
+    """3K J + 2G K of a 3×3×3×3 tensor: K = C_iijj/9, G = (C_ijij − C_iijj/3)/10."""
+    eye = np.eye(3)
+    bulk = np.einsum("iijj->", tangent) / 9.0
+    shear = (np.einsum("ijij->", tangent) - 3.0 * bulk) / 10.0
+    vol = np.einsum("ij,kl->ijkl", eye, eye) / 3.0
+    sym = 0.5 * (np.einsum("ik,jl->ijkl", eye, eye) + np.einsum("il,jk->ijkl", eye, eye))
+    return 3.0 * bulk * vol + 2.0 * shear * (sym - vol)
+
+
+class NewtonMatrices:
+    """The solver's Newton matrix (whose attributes these methods use)."""
+
+    def _newton_tangent(self, tangent: np.ndarray, stress: np.ndarray | None = None,
+                        H: np.ndarray | None = None, step: int | None = None) -> np.ndarray:
+        """The Newton matrix's tangent: secant-softened (if asked), replaced by a learned
+        matrix where one is given and trusted (at an iterate H with its trial stress), and
+        floored (if asked); the stress never sees it."""
+        self._softened = False
+        eq9 = tangent
+        if self.secant is not None and self._soften_ok:
+            tangent = self.secant.matrix(tangent, H)
+            self._softened = self.secant.mode == "iterate" and H is not None
+        if self.newton_matrix is not None and H is not None and self._soften_ok:
+            # the model's input is the eq. 9 tangent it was trained on; the secant (if any)
+            # is the fall-back where it is not trusted
+            learned, trusted = self.newton_matrix.matrix(stress, eq9, H)
+            tangent = np.where(trusted[:, None, None, None, None], learned, tangent)
+            self._shaped = np.asarray(trusted, bool)
+            self._softened = bool(self._shaped.any()) or self._softened
+            n = int(self._shaped.sum())
+            if self.matrix_history and self.matrix_history[-1][0] == step:
+                _, a, b = self.matrix_history[-1]
+                self.matrix_history[-1] = (step, a + n, b + len(trusted) - n)
+            else:
+                self.matrix_history.append((step, n, len(trusted) - n))
+        return tangent if self._floor is None else tangent + self._floor
+
+    def _solve(self, K, rhs) -> np.ndarray:
+        o = self.opt
+        kind = o.linear_solver
+        if kind == "auto":
+            n = K.shape[0]
+            kind = ("splu" if n <= o.splu_max_dofs else
+                    "lu-reuse" if n <= o.direct_max_dofs else "bicgstab")
+        try:
+            sol = solve_linear(K, rhs, kind, o.iterative_rtol, reuse=self._linear)
+        except LinearSolveFailed as err:
+            raise LinearSolverError(str(err)) from err
+        if not np.all(np.isfinite(sol)):
+            raise LinearSolverError("tangent system gave a non-finite solution (singular?)")
+        nb = np.linalg.norm(rhs)
+        if nb > 0 and np.linalg.norm(K @ sol - rhs) > 1e-6 * nb:
+            raise LinearSolverError("tangent system is (nearly) singular: check the boundary "
+                                    "conditions; with 2x2x2 points a mesh needs >= 2 elements "
+                                    "across (zero-energy modes)")
+        return sol
+

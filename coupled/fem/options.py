@@ -1,0 +1,125 @@
+"""The Newton and step-control options of :class:`~coupled.fem.newton.Solver`: one source of
+the [solver] defaults (coupled/scene.py reads them from here)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .linear import KINDS as LINEAR_KINDS
+
+PREDICTORS = ("extrapolate", "tangent", "secant")
+
+@dataclass
+class SolverOptions:
+    """Newton and step-control options. The defaults of the options a scene sets ([solver]
+    keys) are the scene's: coupled/scene.py reads them from here, so there is one source
+    (they suit a noisy DEM material; analytic verification passes its own)."""
+
+    rtol_force: float = 3e-2      # ||R_free|| / max(||reaction||, ||f_ext||)
+    atol_force: float = 0.0       # N, absolute alternative
+    rtol_disp: float = 1e-2       # ||δ|| / ||Δu|| (the authors' criterion)
+    criterion: str = "force"      # force | disp | both | either
+    max_iter: int = 12
+    max_cuts: int = 4
+    min_step_fraction: float = 1.0 / 64
+    updated_geometry: bool = True
+    pressure_stiffness: bool = True   # follower-load stiffness in the Newton matrix
+    min_jacobian_ratio: float = 0.02  # per element min/max det J at Gauss points
+    divergence: float = 1e6       # stop an attempt when the relative residual exceeds this
+    # auto | splu (direct) | bicgstab | cg (Jacobi-preconditioned) | lu-reuse | amg
+    # (coupled/fem/linear.py). auto: splu up to splu_max_dofs free DOFs; lu-reuse up to
+    # direct_max_dofs (the attempt's first factorization preconditions GMRES at its later
+    # iterations: measured at the paper's 1024 elements 1.9 s per factorization, 0.22 s per
+    # later solve, against 1.9 s per SuperLU and 0.9 s per Jacobi-BiCGSTAB solve —
+    # docs/results_projection.md); bicgstab above
+    linear_solver: str = "auto"
+    splu_max_dofs: int = 5000
+    direct_max_dofs: int = 20000
+    iterative_rtol: float = 1e-10
+    # Anderson acceleration of the Newton steps (depth m; 0 = plain Newton). The RVE tangent
+    # (eq. 9) is the contacts' elastic stiffness, far stiffer than a yielding packing, so plain
+    # iterations contract only linearly; mixing the last m steps restores fast convergence.
+    anderson: int = 4
+    # first iterate of a step: "tangent" solves K_n δ = R_n with the committed tangent;
+    # "extrapolate" scales the previous step's converged Δu to this step's platen increment
+    # (monotonic loading: the pattern of the last step is a far better guess than the
+    # elastic tangent of a yielding material), falling back to "tangent" at the first step;
+    # "secant" solves K_n δ = R_n with every point's committed tangent softened along its
+    # last committed increment by its secant (coupled.fem.secant.SecantPairs.along_committed:
+    # a cheap material model of the step), falling back to "extrapolate" at the first step
+    predictor: str = "extrapolate"
+    # an ensemble member's perturbation (studies/ensemble.py): every free DOF of a step's
+    # first iterate scaled by 1 + perturbation·ξ, ξ standard normal seeded by
+    # (perturbation_seed, step, sub-step); 0: none. The first iterate is free (only the
+    # converged increment's straight DEM solve commits), so this changes no physics
+    perturbation: float = 0.0
+    perturbation_seed: int = 0
+    # Newton-matrix regularization: add this fraction of the isotropic part of the initial
+    # mean tangent to every Gauss point's tangent in K (never to the stress, so converged
+    # states are unchanged). An RVE that loses its contacts (extension at low mean stress)
+    # has a near-zero eq. 9 tangent: without a floor K turns singular and the step fails
+    tangent_floor: float = 0.0
+    # secant Newton matrix (coupled.fem.secant): soften every point's tangent along its last
+    # committed increment and the step's trial pairs, never below secant_floor of eq. 9
+    secant: bool = False
+    secant_floor: float = 0.2
+    secant_min_rel: float = 1e-2   # pairs with |s| below this of max|∇Δu| are noise
+    # trial pairs of the current step also soften the matrix (0: only the committed pair;
+    # measured on 300-particle RVEs: trial pairs, whose Δσ is mostly DEM noise, cost rounds)
+    secant_trials: int = 0
+    # "committed": soften along the last committed increment (pairs below secant_floor left
+    # as eq. 9); "iterate": along the current iterate's increment with the committed pair's
+    # secant ratio, clipped to [secant_floor, 1] (coupled.fem.secant.soften_iterate)
+    secant_mode: str = "committed"
+    # noise-aware convergence. A tail is stalled after `stagnation` iterations that improved
+    # the best rf by less than σ̂ (0.1·rtol_force until σ̂ is known). At a stalled tail within
+    # the cap and above the band of the σ̂ known (or none yet), σ̂ — the residual noise of
+    # the material map at the size of the tail's Newton corrections, which grows as the
+    # packing yields — is measured (at most once every noise_every steps): the tail's
+    # increment ± δ in seeded random directions at every point, δ = the median relative
+    # size of the tail's last corrections (within [1, 10]·noise_rel: beyond that the second
+    # difference is the map's curvature, not its noise) times max|∇Δu|; the part of the
+    # residual no tangent predicts. A stalled tail with rf <= rtol_force + noise_k·σ̂ is
+    # accepted, and a step is cut only above that band. noise_cap bounds the band at
+    # (1 + noise_cap)·rtol_force whatever σ̂ says: σ̂ grows with the corrections, and an
+    # unbounded band would let loose states make the next steps' corrections, and σ̂, larger
+    noise_every: int = 0
+    noise_rel: float = 1e-2
+    noise_k: float = 2.0
+    noise_cap: float = 1.0
+    stagnation: int = 2            # measured: 1, 2, 3 -> 1152, 1072, 1248 rounds (docs/results.md)
+    noise_seed: int = 1
+    # Anderson against the noise: drop ΔF columns within σ̂ and Tikhonov-regularize with σ̂²
+    # (anderson_noise), and restart the history when rf rises by more than this factor
+    # (anderson_restart; 0: never)
+    anderson_noise: bool = True
+    anderson_restart: float = 0.0
+    # cheap rounds (issue 22): Newton's rounds run the material at trial_rate of its rate
+    # (Material.cheap_trial: an RVE at trial_rate × rve.steps_per_strain DEM steps per unit
+    # strain, from the same start-of-step state); when a cheap round converges, or the
+    # cheap tail stalls (the stagnation rule), its (best) iterate is solved once more
+    # straight at the full rate and commits if it converges there; else Newton goes on
+    # with straight full-rate rounds from it. What commits is always a straight full-rate
+    # trial. 1: off (every round at the full rate)
+    trial_rate: float = 1.0
+    # two-pass: the cheap rounds continue from the previous trial's state (an RVE applies
+    # the correction only: DEM steps in proportion to it), then the straight re-solve as
+    # above. Needs restore updates (the straight trial restores a state reached by
+    # corrections)
+    two_pass: bool = False
+    # no thrown-away attempts: an attempt whose tail stalls (the stagnation rule, outside
+    # the noise band) is stopped at once instead of after max_iter while a cut is left
+    # after it (the step's last attempt has all its rounds), and the halved sub-step starts
+    # from that attempt's best iterate scaled to it (instead of the predictor)
+    stall_cut: bool = False
+
+    def __post_init__(self):
+        if self.criterion not in ("force", "disp", "both", "either"):
+            raise ValueError("criterion must be force|disp|both|either")
+        if self.predictor not in PREDICTORS:
+            raise ValueError(f"predictor must be {'|'.join(PREDICTORS)}")
+        if not 0.0 < self.trial_rate <= 1.0:
+            raise ValueError(f"trial_rate must be in (0, 1], got {self.trial_rate!r}")
+        if self.linear_solver not in ("auto", *LINEAR_KINDS):
+            raise ValueError(f"linear_solver must be auto|{'|'.join(LINEAR_KINDS)}")
+        if not 0.0 <= self.tangent_floor <= 1.0:
+            raise ValueError(f"tangent_floor must be in [0, 1], got {self.tangent_floor!r}")
