@@ -96,6 +96,7 @@ def run_one(scene_path, folder: Path, overrides: dict, log=print, provide=None,
     log(f"{label or folder.name}: {'resuming' if resume else 'running'} "
         f"{', '.join(f'{k}={v}' for k, v in overrides.items())}")
     provide = provide or packing_provider(log=lambda m: None)
+    folder.parent.mkdir(parents=True, exist_ok=True)   # kept_out/, power/, ... of the study
     s = run_scene(scene, folder, provide, resume=resume, overwrite=not resume,
                   log=lambda m: log(f"  {label}: {m}") if m.startswith(("step", "run stopped"))
                   else None)
