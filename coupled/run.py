@@ -355,7 +355,7 @@ def solver_options(scene: Scene) -> SolverOptions:
                          perturbation=sv.perturbation,
                          perturbation_seed=sv.perturbation_seed,
                          trial_rate=sv.trial_rate, stall_cut=sv.stall_cut,
-                         two_pass=sv.two_pass)
+                         two_pass=sv.two_pass, rate_correction=sv.rate_correction)
 
 
 def rve_options(scene: Scene) -> RVEOptions:

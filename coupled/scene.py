@@ -226,6 +226,11 @@ SECTIONS: dict[str, list[Key]] = {
             "correction (DEM steps in proportion to it); the converged (or stalled) iterate "
             "is then solved straight from the start-of-step state at the scene's rate, as "
             "with trial_rate, and commits if it converges. Needs rve.update = 'restore'"),
+        Key("rate_correction", "int", _SOLVER.rate_correction, "when the straight re-solve "
+            "of a cheap iterate does not converge, go back to cheap rounds with every "
+            "point's cheap stress offset by (scene-rate stress − cheap stress) at that "
+            "iterate, at most this many times an attempt (0: off; the straight phase "
+            "follows). Needs solver.trial_rate < 1 and solver.two_pass = false", lo=0, hi=10),
     ],
     "parallel": [
         Key("backend", "str", "local", "where RVEs live: local processes, MPI ranks, or this "
@@ -593,6 +598,11 @@ def _check_parallel_and_outputs(d):
 
 
 def _check_solver(d):
+    sv = d["solver"]
+    if sv["rate_correction"] and (sv["trial_rate"] >= 1.0 or sv["two_pass"]):
+        _fail("solver", "rate_correction", f"needs solver.trial_rate < 1 and solver.two_pass "
+              f"= false (it corrects the cheap rate's stress), got trial_rate = "
+              f"{sv['trial_rate']!r}, two_pass = {sv['two_pass']!r}")
     if d["solver"]["two_pass"] and d["material"]["kind"] == "dem" and \
             d["rve"]["update"] != "restore":
         _fail("solver", "two_pass", f"needs rve.update = 'restore' (a straight re-solve "

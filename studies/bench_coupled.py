@@ -1,36 +1,39 @@
-"""Benchmark of coupled runs: the reference scheme's solvers, the cheaper schemes and the
-authors' serialized transport, side by side on one scene, judged against the perturbed
-ensemble of the reference (studies/ensemble.py, docs/ensemble.md).
+"""Benchmark of the reference scheme's Newton levers (issue 22): today's restore solver, each
+cheap-rounds lever alone, their combination and the authors' serialized transport, side by side
+on one scene, judged against the perturbed ensemble of the reference (studies/ensemble.py,
+docs/ensemble.md).
 
     .venv/bin/python studies/bench_coupled.py [--scene studies/scenes/bench.toml] [--steps 10]
-        [--out runs/bench_coupled] [--members 4] [--only 1 4 6]
+        [--out runs/bench_coupled] [--members 4] [--repeats 1] [--ensemble DIR] [--only 2 3]
 
 First the ensemble of the scene's first ``--steps`` load steps in OUT/ensemble: ``--members``
 runs of today's restore solver, member k ≥ 1 with every step's first Newton iterate perturbed
-(``studies.ensemble.run_members``; its member 0 is variant 1 below, not run twice), their
+(``studies.ensemble.run_members``; its members are variant 1's runs, not run twice), their
 tolerances measured (``Ensemble.measure``, saved as OUT/ensemble/ensemble.json: ``femxdem
-compare --ensemble OUT/ensemble`` reads it). Then each variant, one after the other in this
-process, with every setting it depends on given explicitly (independent of the scene's
-defaults):
+compare --ensemble OUT/ensemble`` reads it). ``--ensemble DIR`` uses one made before (by
+``femxdem ensemble``: its scene overrides are taken for every variant). Then each variant,
+``--repeats`` times (repeat k with member k's perturbation: one draw of the path's chaos each,
+so a cost is a median with its spread), every setting it depends on given explicitly:
 
   1. restore, today's solver: eq. 9 tangent, Anderson 4, extrapolated first iterate;
-  2. + the secant Newton matrix alone (softened along the current iterate by the point's
-     last committed secant ratio, floor 5 % of eq. 9, rise-guarded: coupled/fem/secant.py);
-  3. + the noise-aware convergence alone (σ̂ measured at stalled tails, at most once a step;
-     stagnation exit after 2 iterations without progress beyond σ̂, within rtol + 2σ̂ and at
-     most 2·rtol; noise-regularized Anderson);
-  4. the new solver: 2 and 3 together;
-  5. incremental updates (today's solver; RVE checkpoint every 10 commits);
-  6. the serialized transport of the authors (restore, today's solver).
+  2. cheap trial rounds: Newton's rounds at 0.3 of the DEM rate, the converged (or stalled)
+     iterate solved straight at the scene's rate, which commits if it converges;
+  3. 2 + the rate correction: a missed straight re-solve sends Newton back to cheap rounds
+     with every point's stress offset by the rate's error measured there (at most twice);
+  4. two-pass: the rounds continue by corrections from the previous trial's RVE state, then
+     the straight re-solve;
+  5. stall cut: an attempt whose tail stalls stops at once, its best iterate seeds the cut;
+  6. the secant first iterate (a cheap material model's equilibrium of the step);
+  7. 3 + 5 together;
+  8. the serialized transport of the authors (restore, today's solver).
 
-Printed per variant: the verdict (``studies.ensemble.judge``: PASS/FAIL, the worst quantity and
-its distance in units of its tolerance; variant 1, a member, is judged against an ensemble
-that holds it — the members' leave-one-out verdicts below the table are its honest check),
-Newton rounds per load step (every RVE round: failed attempts and noise probes included), cut
-steps, DEM steps, rounds per step and DEM steps as a ratio to the members' median with their
-spread (the ratios to the members' max and min), wall per load step, the ratio to
-serialized, the share outside DEM stepping, rounds and DEM steps as a ratio of variant 1.
-Runs that exist (summary.json) are kept: the study resumes.
+Printed per variant (medians over the repeats, their range in brackets): the verdicts
+(``studies.ensemble.judge``: PASS count, the worst quantity and its largest distance in units
+of its tolerance; variant 1's runs are members, judged leave-one-out below the table), Newton
+rounds per load step (every RVE round, cheap and failed ones included), full-solve
+equivalents (DEM steps over those of the committed straight solves), DEM steps and their
+ratio to variant 1's median, cut steps, the share of rounds in failed attempts, wall per load
+step. Runs that exist (summary.json) are kept: the study resumes.
 """
 from __future__ import annotations
 
@@ -40,27 +43,39 @@ import re
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from coupled.run import run_scene
 from coupled.scene import load_scene
 from studies.cli import parse_overrides, first_steps, packing_provider
 from studies.compare import ratio_text
 from studies.ensemble import (BY_NAME, Ensemble, cost_lines, divergence_line, judge,
-                              leave_one_out, member_name, run_cost, run_members,
+                              leave_one_out, member_name, member_overrides, run_cost,
+                              run_members,
                               tolerance_table, verdict_table)
 
 TODAY = {"rve.update": "restore", "parallel.transport": "resident", "solver.secant": False,
-         "solver.noise_every": 0, "solver.anderson": 4, "solver.predictor": "extrapolate"}
+         "solver.noise_every": 0, "solver.anderson": 4, "solver.predictor": "extrapolate",
+         "solver.trial_rate": 1.0, "solver.rate_correction": 0, "solver.two_pass": False,
+         "solver.stall_cut": False}
+# the earlier solver issue's Newton-matrix and convergence variants (bench_surrogate's 2)
 NOISE_AWARE = {"solver.noise_every": 1, "solver.stagnation": 2, "solver.noise_k": 2.0,
                "solver.noise_cap": 1.0, "solver.anderson_noise": True}
 SECANT = {"solver.secant": True, "solver.secant_mode": "iterate", "solver.secant_floor": 0.05}
+CHEAP = {"solver.trial_rate": 0.3}
+RATE_CORRECTION = {**CHEAP, "solver.rate_correction": 2}
+STALL_CUT = {"solver.stall_cut": True}
 VARIANTS = [
     ("restore, today's solver", {}),
-    ("restore + secant along the iterate", SECANT),
-    ("restore + noise-aware convergence", NOISE_AWARE),
-    ("restore, new solver (iterate secant + noise-aware)", {**SECANT, **NOISE_AWARE}),
-    ("incremental, today's solver", {"rve.update": "incremental", "rve.checkpoint_every": 10}),
+    ("cheap trial rounds (trial_rate 0.3)", CHEAP),
+    ("cheap rounds + rate correction", RATE_CORRECTION),
+    ("two-pass (corrections, then a straight re-solve)", {"solver.two_pass": True}),
+    ("stall cut", STALL_CUT),
+    ("secant first iterate", {"solver.predictor": "secant"}),
+    ("rate correction + stall cut", {**RATE_CORRECTION, **STALL_CUT}),
     ("serialized (authors), today's solver", {"parallel.transport": "serialized"}),
 ]
+SERIALIZED = len(VARIANTS)
 
 
 def slug(name: str) -> str:
@@ -74,6 +89,12 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=10, help="load steps to run (0: all)")
     ap.add_argument("--out", default="runs/bench_coupled")
     add_members_option(ap)
+    ap.add_argument("--repeats", type=int, default=1,
+                    help="runs of each variant, repeat k with member k's perturbation (at "
+                    "most --members: variant 1's repeats are the members)")
+    ap.add_argument("--ensemble", metavar="DIR",
+                    help="judge against this ensemble (femxdem ensemble's folder; its scene "
+                    "overrides are used) instead of making one in OUT/ensemble")
     ap.add_argument("--json", help="write the table as JSON here too")
     ap.add_argument("--set", action="append", default=[], metavar="section.key=value",
                     help="scene overrides for every run (e.g. specimen.elements=[1,1,2])")
@@ -82,24 +103,37 @@ def main(argv=None):
     a = ap.parse_args(argv)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    extra = parse_overrides(a.set)
-    base = load_scene(a.scene, extra)
-    common = {**extra, **first_steps(base, a.steps), **TODAY}
-    ens = bench_ensemble(a.scene, out, common, a.members)
+    if a.ensemble:
+        ens = Ensemble.load(a.ensemble)
+        common = {**ens.overrides, **parse_overrides(a.set), **TODAY}
+    else:
+        extra = parse_overrides(a.set)
+        common = {**extra, **first_steps(load_scene(a.scene, extra), a.steps), **TODAY}
+        ens = bench_ensemble(a.scene, out, common, a.members)
+    if not 1 <= a.repeats <= len(ens.members):
+        raise SystemExit(f"--repeats must be in 1..{len(ens.members)} (the members), "
+                         f"got {a.repeats}")
+    base = load_scene(a.scene, common)
     provide = packing_provider(log=lambda m: None)
     chosen = sorted(set(a.only or range(1, len(VARIANTS) + 1)) | {1})
     rows = []
     for k in chosen:
         name, over = VARIANTS[k - 1]
-        folder = member_zero(ens) if k == 1 else out / slug(name)
-        if not (folder / "summary.json").exists():
-            print(f"== {k}. {name}", flush=True)
-            run_scene(load_scene(a.scene, {**common, **over}), folder, provide, overwrite=True,
-                      log=lambda m: print("  " + m, flush=True) if m.startswith("step") else None)
-        rows.append(row(k, name, folder, ens))
+        runs = []
+        for r in range(a.repeats if k != SERIALIZED else 1):
+            folder = (Path(ens.members[member_name(r)]) if k == 1
+                      else out / slug(name) / member_name(r))
+            if not (folder / "summary.json").exists():
+                print(f"== {k}. {name}, repeat {r}", flush=True)
+                scene = load_scene(a.scene, {**common, **over, **member_overrides(base, r)})
+                run_scene(scene, folder, provide, overwrite=True,
+                          log=lambda m: print("  " + m, flush=True)
+                          if m.startswith("step") else None)
+            runs.append(row(k, name, folder, ens))
+        rows.append(aggregate(k, name, runs))
     _print(rows, ens, a, base)
     if a.json:
-        Path(a.json).write_text(json.dumps(rows, indent=1))
+        Path(a.json).write_text(json.dumps(rows, indent=1, default=float))
     return 0
 
 
@@ -140,6 +174,9 @@ def row(k, name, folder, ens: Ensemble) -> dict:
     v = judge(folder, ens)
     return dict(k=k, variant=name, folder=str(folder), rounds_per_step=c["rounds_per_step"],
                 rounds=c["rounds"], cut_steps=c["cut_steps"], dem_steps=c["dem_steps"],
+                solve_equivalents=c["solve_equivalents"],
+                failed_share=(c["failed_attempt_rounds"] / c["rounds"]
+                              if c["failed_attempt_rounds"] is not None else None),
                 solves=c["dem_solves"], seconds_per_step=s["seconds_per_step"],
                 outside_share=s["outside_dem_stepping_share"], completed=s["completed"],
                 passed=v.passed, worst=v.worst, worst_label=BY_NAME[v.worst].label,
@@ -168,22 +205,61 @@ def ensemble_lines(ens: Ensemble) -> list[str]:
             *verdict_table(leave_one_out(ens))]
 
 
+def aggregate(k, name, runs: list[dict]) -> dict:
+    """A variant's repeats as one row: each cost's median and range, the verdicts' PASS count
+    and their worst quantity at its largest distance."""
+    def stat(key):
+        v = [r[key] for r in runs if r.get(key) is not None]
+        return {"median": float(np.median(v)), "min": float(min(v)), "max": float(max(v))} \
+            if v else None
+    worst = max(runs, key=lambda r: r["distance"])
+    return dict(k=k, variant=name, runs=runs, passed=sum(r["passed"] for r in runs),
+                repeats=len(runs), worst_label=worst["worst_label"], distance=worst["distance"],
+                completed=all(r["completed"] for r in runs),
+                **{key: stat(key) for key in ("rounds_per_step", "solve_equivalents",
+                                              "dem_steps", "cut_steps", "failed_share",
+                                              "seconds_per_step")})
+
+
+def _spread(s, fmt="{:.1f}", scale=1.0) -> str:
+    if s is None:
+        return "–"
+    text = fmt.format(scale * s["median"])
+    if s["max"] > s["min"]:
+        text += f" ({fmt.format(scale * s['min'])}–{fmt.format(scale * s['max'])})"
+    return text
+
+
+def _ratio(s, ref) -> str:
+    if s is None or ref is None or not ref["median"]:
+        return "–"
+    text = f"{s['median'] / ref['median']:.2f}"
+    if s["max"] > s["min"]:
+        text += f" ({s['min'] / ref['median']:.2f}–{s['max'] / ref['median']:.2f})"
+    return text
+
+
 def _print(rows, ens: Ensemble, a, base) -> None:
     ref = next(r for r in rows if r["k"] == 1)
-    ser = next((r for r in rows if r["k"] == 6), None)
-    print(f"\n| variant | {VERDICT_HEAD} | rounds / step | cut steps | DEM steps | rounds vs 1 | "
-          "DEM steps vs 1 | s / load step | vs serialized | outside DEM stepping |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("\n| variant | runs PASS | worst quantity (largest distance, × its tolerance) | "
+          "rounds / step | full-solve equivalents | DEM steps vs 1 | cut steps | rounds in "
+          "failed attempts | s / load step |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        vs_ser = f"{r['seconds_per_step'] / ser['seconds_per_step']:.2f}" if ser else "–"
-        member = " (member 0)" if r["k"] == 1 else ""
-        print(f"| {r['k']}. {r['variant']}{member} | {verdict_cells(r)} | "
-              f"{r['rounds_per_step']:.1f} | {r['cut_steps']} | "
-              f"{r['dem_steps']} | {r['rounds'] / ref['rounds']:.2f} | "
-              f"{r['dem_steps'] / ref['dem_steps']:.2f} | {r['seconds_per_step']:.1f} | "
-              f"{vs_ser} | {100 * r['outside_share']:.1f} % |")
+        member = " (members)" if r["k"] == 1 else ""
+        print(f"| {r['k']}. {r['variant']}{member} | {r['passed']}/{r['repeats']} | "
+              f"{r['worst_label']} ({r['distance']:.2f} ×) | {_spread(r['rounds_per_step'])} | "
+              f"{_spread(r['solve_equivalents'], '{:.2f}')} | "
+              f"{_ratio(r['dem_steps'], ref['dem_steps'])} | "
+              f"{_spread(r['cut_steps'], '{:.0f}')} | "
+              f"{_spread(r['failed_share'], '{:.0f} %', 100.0)} | "
+              f"{_spread(r['seconds_per_step'])} |")
+    print("\nmedians over the repeats (their range in brackets); variant 1's runs are the "
+          "ensemble's members, judged against an ensemble that holds them (the leave-one-out "
+          "verdicts below are their honest check)")
     print("\n".join(ensemble_lines(ens)))
-    print(f"scene {a.scene}, first {a.steps} load steps, {base.specimen.elements} elements, "
+    print(f"scene {a.scene}, {len(base.load_strains)} load steps (to ε_a = "
+          f"{100 * base.load_strains[-1]:.3g} %), {base.specimen.elements} elements, "
           f"{base.rve.particles}-particle RVEs, {base.rve.steps_per_strain:g} DEM steps per "
           f"unit strain, backend {base.parallel.backend}")
 

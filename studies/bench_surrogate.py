@@ -16,7 +16,7 @@ runs anew.
   1. pure restore, today's solver (eq. 9 matrix, Anderson 4, extrapolated first iterate):
      member 0 of the ensemble;
   2. the improved non-ML solver (secant along the iterate and noise-aware convergence,
-     studies/bench_coupled.py variant 4);
+     the secant Newton matrix and noise-aware convergence of the solver issue);
   3. the warm start: 2 with the learned Newton matrix wherever the model is trusted (2's
      secant where it is not).
 
@@ -39,7 +39,7 @@ import numpy as np
 from coupled.run import run_scene
 from coupled.scene import load_scene
 from data_schema import read_records
-from studies.bench_coupled import (NOISE_AWARE, SECANT, TODAY, VARIANTS, VERDICT_HEAD,
+from studies.bench_coupled import (NOISE_AWARE, SECANT, TODAY, VERDICT_HEAD,
                                    add_members_option, bench_ensemble, ensemble_lines,
                                    member_zero, row, slug, verdict_cells)
 from studies.cli import first_steps, packing_provider, parse_overrides
@@ -75,7 +75,7 @@ def main(argv=None) -> int:
     variants = [
         (1, "pure restore, today's solver", member_zero(ens), {}, None),
         (2, "improved non-ML solver (iterate secant + noise-aware)",
-         out / slug(VARIANTS[3][0]), {**SECANT, **NOISE_AWARE}, None),
+         out / "restore-new-solver-iterate-secant-noise-aware", {**SECANT, **NOISE_AWARE}, None),
         (3, "warm start: learned Newton matrix (+ the same; its secant where unsure)",
          out / f"warm-start-secant-{predictor.data_hash[:8]}", {**SECANT, **NOISE_AWARE},
          predictor),

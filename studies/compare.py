@@ -167,7 +167,8 @@ def judge_against(candidate, folder) -> Judged:
 
 
 COSTS = {"rounds_per_step": "Newton rounds per load step", "dem_steps": "DEM steps",
-         "cut_steps": "cut steps", "solve_equivalents_per_step": "full-solve equivalents per step"}
+         "cut_steps": "cut steps", "solve_equivalents_per_step": "full-solve equivalents per step",
+         "solve_equivalents": "DEM steps per committed solve's"}
 
 
 def ratio_text(cost: dict, key: str) -> str:

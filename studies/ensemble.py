@@ -353,12 +353,16 @@ class Ensemble:
         d = json.loads(p.read_text())
         # members live in the ensemble's folder: found there by name, wherever it moved
         d["members"] = {n: str(Path(folder) / Path(f).name) for n, f in d["members"].items()}
+        if any("solve_equivalents" not in c for c in d["costs"].values()):
+            # saved before the log-based equivalents: costs read again from the members
+            d["costs"] = {n: run_cost(f) for n, f in d["members"].items()}
         return cls(**d)
 
     def cost_summary(self) -> dict:
         """Median and range over the members of rounds per step, DEM steps, cut steps."""
         out = {}
-        for key in ("rounds_per_step", "dem_steps", "cut_steps", "solve_equivalents_per_step"):
+        for key in ("rounds_per_step", "dem_steps", "cut_steps", "solve_equivalents_per_step",
+                    "solve_equivalents"):
             v = [c[key] for c in self.costs.values() if c.get(key) is not None]
             if v:
                 out[key] = {"median": float(np.median(v)), "min": float(np.min(v)),
@@ -391,7 +395,22 @@ def run_cost(folder) -> dict:
             "dem_steps": s["dem_steps"], "dem_solves": s["dem_solves"],
             "cut_steps": int(s["committed_substeps"] - n), "completed": bool(s["completed"]),
             "load_steps": int(steps),
-            "solve_equivalents_per_step": s.get("solve_equivalents_per_step")}
+            "solve_equivalents_per_step": s.get("solve_equivalents_per_step"),
+            "solve_equivalents": solve_equivalents_of_log(folder),
+            "failed_attempt_rounds": s.get("failed_attempt_rounds")}
+
+
+def solve_equivalents_of_log(folder) -> float | None:
+    """The run's DEM steps over those of its committed solves (each a straight solve of its
+    committed increment: the floor of one solve per point and step), from its RVE log — so
+    runs of any code version compare (None without a log or without DEM)."""
+    from data_schema import read_records
+    log = Path(folder) / "rve_log.h5"
+    if not log.exists():
+        return None
+    rec = read_records(log, ["committed", "dem_steps"])
+    straight = float(np.sum(rec["dem_steps"][rec["committed"].astype(bool)]))
+    return float(np.sum(rec["dem_steps"])) / straight if straight else None
 
 
 # ------------------------------------------------------------------------------ verdict

@@ -107,6 +107,34 @@ def test_cheap_rounds_commit_only_full_rate_trials():
     assert abs(a - b) < 5e-3 * abs(b)
 
 
+def test_rate_correction_brings_the_cheap_rounds_to_the_full_rate_equilibrium():
+    """The same 20 %-too-stiff cheap answers with rate_correction = 2: after a missed
+    re-solve the cheap rounds carry the rate's error measured there, so the next re-solve
+    lands near the full-rate equilibrium. Fewer full-rate rounds than going on at the full
+    rate, every commit a full-rate trial, the same equilibrium."""
+    plain_mat, mat = Softening(16, bias=0.2), Softening(16, bias=0.2)
+    plain = _load(_solver(plain_mat, trial_rate=0.3))
+    s = _solver(mat, trial_rate=0.3, rate_correction=2)
+    recs = _load(s)
+    assert all(r.fraction == 1 and r.force_residuals[-1] <= s.opt.rtol_force for r in recs)
+    assert plain_mat.rates.count(1.0) > mat.rates.count(1.0)
+    # a correction happened: more than one re-solve in some step
+    assert max(len(r.confirm_residuals) for r in recs) > 1
+    a, b = recs[-1].nominal_axial_stress, plain[-1].nominal_axial_stress
+    assert abs(a - b) < 5e-3 * abs(b)
+
+
+def test_rate_correction_needs_cheap_rounds_without_two_pass():
+    for solver in ({"rate_correction": 1}, {"rate_correction": 1, "trial_rate": 0.3,
+                                             "two_pass": True}):
+        with pytest.raises(SceneError, match=r"\[solver\]\.rate_correction needs "
+                                             r"solver.trial_rate < 1"):
+            validate_scene({"solver": solver})
+    validate_scene({"solver": {"rate_correction": 1, "trial_rate": 0.3}})
+    with pytest.raises(ValueError, match="rate_correction"):
+        SolverOptions(rate_correction=-1)
+
+
 def test_cheap_rounds_of_a_rateless_material_commit_after_one_more_round():
     """A material without a rate (LinearElastic) answers a cheap round as a full one: the
     re-solve of the converged iterate passes at once (one round more, same state)."""
@@ -193,9 +221,11 @@ def test_a_stalled_attempt_stops_and_the_cut_starts_from_its_best_iterate():
 
 @pytest.mark.parametrize("levers", [
     {}, {"trial_rate": 0.5}, {"predictor": "secant"}, {"stall_cut": True},
-    {"two_pass": True},
-    {"trial_rate": 0.5, "predictor": "secant", "stall_cut": True, "two_pass": True}],
-    ids=["base", "trial_rate", "secant", "stall_cut", "two_pass", "all"])
+    {"two_pass": True}, {"trial_rate": 0.5, "rate_correction": 2},
+    {"trial_rate": 0.5, "predictor": "secant", "stall_cut": True, "two_pass": True},
+    {"trial_rate": 0.5, "predictor": "secant", "stall_cut": True, "rate_correction": 2}],
+    ids=["base", "trial_rate", "secant", "stall_cut", "two_pass", "rate_correction", "all",
+         "all-rate_correction"])
 def test_each_lever_converges_on_a_noisy_material(levers):
     """Noise at the tolerance (3e-3 p0 per component, rtol 2e-3) and the noise-aware rule:
     every lever, alone and together, loads the four steps without a failure, commits only

@@ -42,6 +42,10 @@ from .options import SolverOptions
 from .predictor import Predictors
 from .records import Checkpointing, IterationInfo, Outcome, StepRecord, TrialState
 from .residual import Residuals
+
+# rate correction: a re-solve of a cheap iterate that misses by more than this many times
+# the cheap round's own residual misses by the rate's error, not by the noise of two solves
+RATE_GAP = 2.0
 from .secant import NewtonMatrix, SecantPairs
 
 __all__ = ["ElementInversion", "FEMError", "Increment", "IterationInfo", "LinearSolverError",
@@ -183,7 +187,8 @@ class Solver(NewtonMatrices, Predictors, Residuals, Convergence, Checkpointing):
         attempt's best iterate). With ``trial_rate`` < 1 or ``two_pass`` the rounds are cheap
         until one converges or their tail stalls; that (best) iterate is then solved
         straight at the full rate, which commits if it converges, else Newton goes on with
-        straight full-rate rounds."""
+        straight full-rate rounds — or, with ``rate_correction``, with cheap rounds again,
+        their stress offset by the rate's error measured at that iterate."""
         o, asm, t0 = self.opt, self.asm, time.perf_counter()
         self._linear.reset()
         upd = o.updated_geometry
@@ -208,6 +213,10 @@ class Solver(NewtonMatrices, Predictors, Residuals, Convergence, Checkpointing):
             self.secant.reset_trials()
         cheap = o.trial_rate < 1.0 or o.two_pass   # the cheap phase of the attempt
         confirm = False           # this round re-solves a cheap iterate straight, full rate
+        # rate correction: the cheap rounds' stress offset (σ_full − σ_cheap at the last
+        # re-solved iterate), the cheap stress of the iterate being re-solved, passes left
+        offset, cheap_stress, best_cheap, corrections_left = None, None, None, o.rate_correction
+        cheap_rf = np.inf
         k = 0
         while True:
             k += 1
@@ -224,7 +233,8 @@ class Solver(NewtonMatrices, Predictors, Residuals, Convergence, Checkpointing):
             if self._shaped is not None:
                 resp = replace(resp, used_predictor=self._shaped)
             self.trials_total += 1
-            res = self._evaluate(H, resp, x_t, p_end, step, fh, dh, rd)
+            res = self._evaluate(H, resp, x_t, p_end, step, fh, dh, rd,
+                                 offset=offset if cheap else None)
             if confirm:
                 self._confirm_residuals.append(res.rf)
             info = IterationInfo(step, substep, frac, k, res.rf, rd, time.perf_counter() - t0,
@@ -234,11 +244,22 @@ class Solver(NewtonMatrices, Predictors, Residuals, Convergence, Checkpointing):
             self.observers.on_iteration(info)
             trial = TrialState(U.copy(), H, res.geom, x_t, res.reaction, self.top_uz + dw,
                                p_end, fh, dh)
-            confirm = False
+            was_confirm, confirm = confirm, False
             if self._converged(res.rf, rd, res.r_abs):
                 if not cheap:
                     return Outcome(trial, H, fh, ref=res.ref)
-                confirm = True    # a cheap round converged: this iterate straight
+                # a cheap round converged: this iterate straight
+                confirm, cheap_stress, cheap_rf = True, resp.stress, res.rf
+            elif was_confirm and corrections_left and RATE_GAP * cheap_rf < res.rf \
+                    <= o.divergence:
+                # the re-solve missed by more than the noise between two solves: back to
+                # cheap rounds, their stress corrected by the rate's error at this iterate
+                # (from here Newton's step is the same: the corrected cheap residual at H
+                # equals the full-rate one). A miss within the gap is noise: straight rounds
+                corrections_left -= 1
+                offset = resp.stress - cheap_stress
+                cheap, back, best, stall, best_trial = True, None, np.inf, 0, None
+                xs.clear(), fs.clear(), corrections.clear()
             elif back is not None and res.rf > SOFTENED_RISE * back[1].rf:
                 # a softened (learned or secant) matrix that made the residual rise is not
                 # used again in this attempt: the iterate before it is corrected with eq. 9
@@ -259,10 +280,11 @@ class Solver(NewtonMatrices, Predictors, Residuals, Convergence, Checkpointing):
                 progress = self.noise if np.isfinite(self.noise) else 0.1 * o.rtol_force
                 stall = stall + 1 if best - res.rf < progress else 0
                 if res.rf < best:
-                    best, best_trial = res.rf, trial
+                    best, best_trial, best_cheap = res.rf, trial, resp.stress
                 if cheap and stall >= o.stagnation:
                     # the cheap tail stalled: its best iterate straight
                     du, confirm = best_trial.du.reshape(-1).copy(), True
+                    cheap_stress, cheap_rf = best_cheap, best
             if confirm:           # the straight phase: a tail of its own
                 cheap, back, best, stall, best_trial = False, None, np.inf, 0, None
                 xs.clear(), fs.clear(), corrections.clear()

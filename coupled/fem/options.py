@@ -111,6 +111,13 @@ class SolverOptions:
     # after it (the step's last attempt has all its rounds), and the halved sub-step starts
     # from that attempt's best iterate scaled to it (instead of the predictor)
     stall_cut: bool = False
+    # rate correction (defect correction between the two rates): when the full-rate
+    # re-solve of a cheap iterate H* does not converge, Newton goes back to cheap rounds
+    # with every point's cheap stress offset by σ_full(H*) − σ_cheap(H*), the rate's own
+    # error measured where it matters, instead of going on at the full rate; at most this
+    # many times an attempt (0: off). Needs trial_rate < 1 and two_pass off (a two-pass
+    # round continues from the full-rate state: its offset would be counted twice)
+    rate_correction: int = 0
 
     def __post_init__(self):
         if self.criterion not in ("force", "disp", "both", "either"):
@@ -119,6 +126,8 @@ class SolverOptions:
             raise ValueError(f"predictor must be {'|'.join(PREDICTORS)}")
         if not 0.0 < self.trial_rate <= 1.0:
             raise ValueError(f"trial_rate must be in (0, 1], got {self.trial_rate!r}")
+        if self.rate_correction < 0:
+            raise ValueError(f"rate_correction must be >= 0, got {self.rate_correction!r}")
         if self.linear_solver not in ("auto", *LINEAR_KINDS):
             raise ValueError(f"linear_solver must be auto|{'|'.join(LINEAR_KINDS)}")
         if not 0.0 <= self.tangent_floor <= 1.0:

@@ -30,9 +30,12 @@ class Residuals:
     def _external(self, x, p) -> np.ndarray:
         return self.asm.pressure_force(x, p) + self.f_body
 
-    def _evaluate(self, H, resp, x_t, p_end, step, force_hist, disp_hist, rd, ref=None):
+    def _evaluate(self, H, resp, x_t, p_end, step, force_hist, disp_hist, rd, ref=None,
+                  offset=None):
         """Residual of a trial response on its geometry; records the iteration. ``ref``: the
-        force scale of the relative residual (default: this response's reaction or f_ext)."""
+        force scale of the relative residual (default: this response's reaction or f_ext).
+        ``offset``: added to the response's stress in the residual only (the rate
+        correction of a cheap round; the response is recorded as the material gave it)."""
         asm, upd = self.asm, self.opt.updated_geometry
         self._observe_trial(step, H, resp)
         bad = ~(np.isfinite(resp.stress).all(axis=(1, 2))
@@ -41,7 +44,8 @@ class Residuals:
             raise NonFiniteResponse(np.flatnonzero(bad), n_qp=self.n_qp)
         geom_t = volume_geometry(x_t[self.spec.conn], self.rule) if upd else self.geom
         f_ext = self._external(x_t, p_end)
-        f_int = asm.internal_force(geom_t, resp.stress)
+        f_int = asm.internal_force(geom_t, resp.stress if offset is None
+                                   else resp.stress + offset)
         R = f_ext - f_int
         r_abs = float(np.linalg.norm(R[asm.free_dofs]))
         if ref is None:
