@@ -125,6 +125,7 @@ def main(argv=None):
                       else out / slug(name) / member_name(r))
             if not (folder / "summary.json").exists():
                 print(f"== {k}. {name}, repeat {r}", flush=True)
+                folder.parent.mkdir(parents=True, exist_ok=True)
                 scene = load_scene(a.scene, {**common, **over, **member_overrides(base, r)})
                 run_scene(scene, folder, provide, overwrite=True,
                           log=lambda m: print("  " + m, flush=True)
