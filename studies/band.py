@@ -1,7 +1,6 @@
 """The measured band, retired in favour of the perturbed ensemble (studies/ensemble.py,
 docs/ensemble.md): what ``femxdem compare --band BAND_DIR`` still reads of a band folder made
-before, and the run cost studies/projection.py reads. ``femxdem band`` now runs ``femxdem
-ensemble``; no band is made any more.
+before. ``femxdem band`` now runs ``femxdem ensemble``; no band is made any more.
 
 A band folder holds ``band.json``: reference runs of a scene (``rve.update = "restore"``)
 that differ only in settings that should not matter and, for every pair of them, the largest
@@ -101,23 +100,6 @@ def worst(distances: list[Distance]) -> Distance:
     eqs = [x.eps_q for x in distances if x.eps_q is not None]
     return Distance(max(x.max_of_peak for x in distances),
                     max(x.mean_of_peak for x in distances), max(eqs) if eqs else None)
-
-
-def run_cost(run) -> dict:
-    """What a run cost: DEM steps, worker seconds, rounds per load step, cut steps."""
-    s = json.loads((Path(run) / "summary.json").read_text())
-    its = s["newton_iterations"]
-    steps = max(1, s["steps"] if s.get("completed") else len(its))
-    return {"dem_steps": s["dem_steps"], "dem_solves": s["dem_solves"],
-            "worker_seconds": s["time_breakdown"]["dem"], "rounds": s["trials_total"],
-            "rounds_per_step": s["trials_total"] / steps,
-            "cut_steps": s["committed_substeps"] - len(set(_steps_of(run))),
-            "completed": s["completed"]}
-
-
-def _steps_of(run):
-    with xr.open_dataset(Path(run) / "results.nc", engine="h5netcdf") as ds:
-        return [int(k) for k in ds["step"].values if int(k) > 0]
 
 
 def median(distances: list[Distance]) -> Distance:

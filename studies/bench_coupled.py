@@ -45,13 +45,12 @@ from pathlib import Path
 
 import numpy as np
 
-from coupled.run import run_scene
 from coupled.scene import load_scene
 from studies.cli import parse_overrides, first_steps, packing_provider
 from studies.compare import ratio_text
 from studies.ensemble import (BY_NAME, Ensemble, cost_lines, divergence_line, judge,
                               leave_one_out, member_name, member_overrides, run_cost,
-                              run_members,
+                              run_members, run_one,
                               tolerance_table, verdict_table)
 
 TODAY = {"rve.update": "restore", "parallel.transport": "resident", "solver.secant": False,
@@ -123,13 +122,10 @@ def main(argv=None):
         for r in range(a.repeats if k != SERIALIZED else 1):
             folder = (Path(ens.members[member_name(r)]) if k == 1
                       else out / slug(name) / member_name(r))
-            if not (folder / "summary.json").exists():
-                print(f"== {k}. {name}, repeat {r}", flush=True)
-                folder.parent.mkdir(parents=True, exist_ok=True)
-                scene = load_scene(a.scene, {**common, **over, **member_overrides(base, r)})
-                run_scene(scene, folder, provide, overwrite=True,
-                          log=lambda m: print("  " + m, flush=True)
-                          if m.startswith("step") else None)
+            if k != 1:   # kept when finished, resumed when interrupted
+                run_one(a.scene, folder, {**common, **over, **member_overrides(base, r)},
+                        log=lambda m: print(m, flush=True), provide=provide,
+                        label=f"{k}. {name}, repeat {r}")
             runs.append(row(k, name, folder, ens))
         rows.append(aggregate(k, name, runs))
     _print(rows, ens, a, base)

@@ -162,8 +162,9 @@ def judge_against(candidate, folder) -> Judged:
                         f"points, the candidate {candidate} has {mine}",
                         f"judge a run of the ensemble's scene ({ens.scene})")
     verdict = judge(candidate, ens)
-    return Judged(Path(folder), ens, verdict, ens.runs(), read_quantities(candidate),
-                  run_cost(candidate))
+    quantities = read_quantities(candidate)
+    return Judged(Path(folder), ens, verdict, ens.runs(), quantities,
+                  run_cost(candidate, quantities))
 
 
 COSTS = {"rounds_per_step": "Newton rounds per load step", "dem_steps": "DEM steps",

@@ -384,15 +384,17 @@ def divergence(runs: list[RunQuantities]) -> list[float]:
     return list(100 * sig.std(axis=0, ddof=1) / sig.mean(axis=0).max())
 
 
-def run_cost(folder) -> dict:
+def run_cost(folder, quantities: RunQuantities | None = None) -> dict:
     """What a run cost: Newton rounds per load step, DEM steps, cut steps, full-solve
-    equivalents per step (DEM steps over one straight solve's, when the run records it)."""
+    equivalents per step (DEM steps over one straight solve's, when the run records it).
+    ``quantities``: the run's, if read already."""
     s = json.loads((Path(folder) / "summary.json").read_text())
-    q = read_quantities(folder)
+    q = quantities or read_quantities(folder)
     n = max(1, len(q.strain))
     steps = s.get("steps") or n
     return {"rounds": s["trials_total"], "rounds_per_step": s["trials_total"] / n,
             "dem_steps": s["dem_steps"], "dem_solves": s["dem_solves"],
+            "worker_seconds": s["time_breakdown"]["dem"],
             "cut_steps": int(s["committed_substeps"] - n), "completed": bool(s["completed"]),
             "load_steps": int(steps),
             "solve_equivalents_per_step": s.get("solve_equivalents_per_step"),
@@ -460,7 +462,8 @@ def judge(candidate, ens: Ensemble) -> Verdict:
     """The candidate run folder against the ensemble: PASS when every quantity is within
     its tolerance; the cost as ratios to the members' median."""
     tol = {n: Tolerance(**t) for n, t in ens.tolerance.items()}
-    rows = judge_quantities(read_quantities(candidate), ens.runs(), tol)
+    cand = read_quantities(candidate)
+    rows = judge_quantities(cand, ens.runs(), tol)
     missing = sorted(set(tol) - {r["name"] for r in rows})
     if missing and rows[0]["name"] != COMPLETED.name:
         from coupled.errors import UserError
@@ -469,7 +472,7 @@ def judge(candidate, ens: Ensemble) -> Verdict:
                         "judge a finished run of the ensemble's scene and outputs")
     worst = max(rows, key=lambda r: r["distance"])
     return Verdict(all(r["distance"] <= 1 for r in rows), worst["name"], worst["distance"],
-                   rows, cost_ratio(run_cost(candidate), ens))
+                   rows, cost_ratio(run_cost(candidate, cand), ens))
 
 
 def cost_ratio(cost: dict, ens: Ensemble) -> dict:
@@ -561,13 +564,13 @@ POWER = {
 
 VARIANTS = {
     # what the project built to be cheaper than the reference solver: re-judged unchanged
+    "rtol_force-0.1": lambda sc: {"solver.rtol_force": 0.1},
+    "rtol_force-0.05": lambda sc: {"solver.rtol_force": 0.05},
     "secant-iterate": lambda sc: {"solver.secant": True, "solver.secant_mode": "iterate",
                                   "solver.secant_floor": 0.05},
     "noise-aware": lambda sc: {"solver.noise_every": 1},
     "secant-iterate+noise": lambda sc: {"solver.secant": True, "solver.secant_mode": "iterate",
                                         "solver.secant_floor": 0.05, "solver.noise_every": 1},
-    "rtol_force-0.05": lambda sc: {"solver.rtol_force": 0.05},
-    "rtol_force-0.1": lambda sc: {"solver.rtol_force": 0.1},
 }
 
 

@@ -101,7 +101,7 @@ def run_slice(scene_path, steps, workers, cycles, out: Path, nice=19, log=print)
 
 
 def slice_numbers(s: dict, folder: Path) -> dict:
-    from studies.band import run_cost
+    from studies.ensemble import run_cost
     c = run_cost(folder)
     n, w, tb = s["dem_solves"], s["workers"], s["time_breakdown"]
     return dict(folder=str(folder), solves=n, dem_steps=s["dem_steps"], rounds=c["rounds"],

@@ -20,46 +20,14 @@ from typing import Callable
 
 import pytest
 
+from scenes import Raw, dem_scene, le_scene
+
 EXE = str(Path(sys.executable).with_name("femxdem"))
 
-LE_SCENE = """
-[scene]
-name = "le"
-[specimen]
-elements = [1, 1, 2]
-[material]
-kind = "linear_elastic"
-[loading]
-axial_strain = 0.01
-steps = 3
-[outputs]
-fields = ["displacement", "eps_q"]
-every = 1
-checkpoint_every = 1
-vtk = true
-figures = {figures}
-"""
+LE_SCENE = le_scene("le", 3, outputs={"every": 1, "checkpoint_every": 1, "vtk": True,
+                                       "figures": Raw("{figures}")})
 
-TINY_DEM_SCENE = """
-[scene]
-name = "tiny-dem"
-[specimen]
-size = [0.05, 0.05, 0.05]
-elements = [1, 1, 1]
-[rve]
-particles = 60
-void_ratio = 0.62
-seed = 4
-[loading]
-axial_strain = 0.002
-steps = 1
-[parallel]
-backend = "serial"
-[outputs]
-fields = ["displacement", "eps_q"]
-vtk = false
-figures = false
-"""
+TINY_DEM_SCENE = dem_scene("tiny-dem", 0.002, 1, outputs={"vtk": False, "figures": False})
 
 DATASET_SPEC = """
 [dataset]

@@ -16,21 +16,10 @@ from pathlib import Path
 
 import pytest
 
+from scenes import le_scene
 from studies.cli import explain
 
-LE_SCENE = """
-[scene]
-name = "le-disk"
-[specimen]
-elements = [1, 1, 2]
-[material]
-kind = "linear_elastic"
-[loading]
-axial_strain = 0.01
-steps = 3
-[outputs]
-fields = ["displacement", "eps_q"]
-"""
+LE_SCENE = le_scene("le-disk", 3)
 
 
 @pytest.fixture

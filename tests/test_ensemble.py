@@ -13,6 +13,7 @@ import json
 import numpy as np
 import pytest
 
+from scenes import dem_scene, le_scene
 from studies import ensemble as E
 
 
@@ -106,28 +107,10 @@ def test_the_perturbation_changes_the_first_iterate_only(tmp_path):
 
 
 # ---------------------------------------------------------------- real runs (YADE, workers)
-SMALL = """
-[scene]
-name = "ens-small"
-[specimen]
-size = [0.05, 0.05, 0.1]
-elements = [1, 1, 2]
-[rve]
-particles = 100
-void_ratio = 0.55
-seed = 3
-[loading]
-test = "ctc"
-axial_strain = 0.01
-steps = 10
-[parallel]
-backend = "local"
-workers = 2
-[outputs]
-fields = ["displacement", "eps_q"]
-every = 5
-figures = false
-"""
+SMALL = dem_scene("ens-small", 0.01, 10, loading={"test": "ctc"}, size=(0.05, 0.05, 0.1),
+                  elements=(1, 1, 2), rve={"particles": 100, "void_ratio": 0.55, "seed": 3},
+                  parallel={"backend": "local", "workers": 2},
+                  outputs={"every": 5, "figures": False})
 
 
 @pytest.fixture(scope="module")
@@ -165,24 +148,8 @@ def test_a_physics_change_fails_with_exit_1(real):
     assert r.stdout.startswith("PASS"), r.stdout
 
 
-LE = """
-[scene]
-name = "le"
-[specimen]
-elements = [1, 1, 2]
-[material]
-kind = "linear_elastic"
-[loading]
-axial_strain = 0.01
-steps = 4
-[solver]
-rtol_force = 1e-12
-[outputs]
-fields = ["displacement", "eps_q"]
-every = 1
-figures = false
-vtk = false
-"""
+LE = le_scene("le", 4, solver={"rtol_force": 1e-12},
+              outputs={"every": 1, "figures": False, "vtk": False})
 
 
 def test_a_material_without_chaos_is_refused(tmp_path):

@@ -15,6 +15,7 @@ import xarray as xr
 
 from coupled.fem import axial_loading, load_schedule
 from coupled.scene import SceneError, bounds, check_value, load_scene, validate_scene
+from scenes import le_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 EXE = str(Path(sys.executable).with_name("femxdem"))
@@ -153,25 +154,9 @@ def test_growth_bound_comes_from_the_table():
 
 # --------------------------------------------------------------------------- a graded run
 
-LE_SCENE = """
-[scene]
-name = "graded"
-[specimen]
-elements = [1, 1, 2]
-[material]
-kind = "linear_elastic"
-[loading]
-axial_strain = 0.01
-steps = 5
-first_step = 0.0001
-growth = 2.0
-[outputs]
-fields = ["displacement", "eps_q"]
-every = 2
-checkpoint_every = 2
-vtk = false
-figures = false
-"""
+LE_SCENE = le_scene("graded", 5, loading={"first_step": 0.0001, "growth": 2.0},
+                    outputs={"every": 2, "checkpoint_every": 2, "vtk": False,
+                             "figures": False})
 # 0.01, 0.02, 0.04, 0.08, 0.16 % (below the uniform 0.2 %), then 0.69 % left in 4 steps
 
 # run_scene in a process that SIGKILLs itself as it prints the progress line of a step

@@ -9,30 +9,13 @@ import struct
 import numpy as np
 import pytest
 
-TINY = """
-[scene]
-name = "tiny-ctc"
-[specimen]
-size = [0.05, 0.05, 0.05]
-elements = [1, 1, 1]
-[rve]
-particles = 60
-void_ratio = 0.62
-seed = 4
-[loading]
-test = "ctc"
-axial_strain = 0.006
-steps = 3
-[parallel]
-backend = "serial"
-[outputs]
-fields = ["displacement", "eps_q", "eps_v", "stress", "mean_rotation", "fabric_anisotropy"]
-every = 1
-checkpoint_every = 2
-vtk = false
-figures = true
-log = false
-"""
+from scenes import dem_scene
+
+TINY = dem_scene("tiny-ctc", 0.006, 3, loading={"test": "ctc"},
+                 fields=("displacement", "eps_q", "eps_v", "stress", "mean_rotation",
+                         "fabric_anisotropy"),
+                 outputs={"every": 1, "checkpoint_every": 2, "vtk": False, "figures": True,
+                          "log": False})
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
