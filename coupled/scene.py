@@ -158,7 +158,10 @@ SECTIONS: dict[str, list[Key]] = {
     ],
     "solver": [
         Key("rtol_force", "float", _SOLVER.rtol_force, "force residual / reaction for convergence (the DEM "
-            "stress of a few-hundred-particle RVE is rough at ~1%: tighter stalls)", positive=True),
+            "stress of a few-hundred-particle RVE is rough at ~1%: tighter stalls). Chosen by "
+            "the ensemble verdict on the small default scene (docs/results.md): 0.05 and 0.1 "
+            "cost 0.66x and 0.24x the DEM steps but FAIL it (the pre-peak curve 1.12x and "
+            "2.25x its tolerance too high)", positive=True),
         Key("rtol_disp", "float", _SOLVER.rtol_disp, "the authors' ||δu||/||Δu|| criterion", positive=True),
         Key("criterion", "str", _SOLVER.criterion, "which criterion decides",
             choices=("force", "disp", "both", "either")),

@@ -119,7 +119,10 @@ def main(argv=None):
     for k in chosen:
         name, over = VARIANTS[k - 1]
         runs = []
-        for r in range(a.repeats if k != SERIALIZED else 1):
+        # variant 1's runs are all the members (the cost distribution others are read
+        # against); the serialized transport (only slower, never other numbers) runs once
+        repeats = len(ens.members) if k == 1 else 1 if k == SERIALIZED else a.repeats
+        for r in range(repeats):
             folder = (Path(ens.members[member_name(r)]) if k == 1
                       else out / slug(name) / member_name(r))
             if k != 1:   # kept when finished, resumed when interrupted

@@ -400,6 +400,9 @@ def test_a_committed_state_is_a_straight_full_rate_solve_bit_for_bit(tmp_path, p
     eq = summary["solve_equivalents"]
     assert len(eq) == 2 and all(1.0 <= e < max(summary["newton_iterations"]) for e in eq)
     assert summary["solve_equivalents_per_step"] == pytest.approx(sum(eq) / 2)
+    # the log's count (all DEM steps over the committed solves') is the steps' weighted mean
+    from studies.ensemble import solve_equivalents_of_log
+    assert min(eq) - 1e-9 <= solve_equivalents_of_log(out) <= max(eq) + 1e-9
     assert summary["failed_attempt_rounds"] == 0
     assert any("cost=" in line for line in lines if line.startswith("step"))
 
