@@ -25,7 +25,9 @@ so a cost is a median with its spread), every setting it depends on given explic
   5. stall cut: an attempt whose tail stalls stops at once, its best iterate seeds the cut;
   6. the secant first iterate (a cheap material model's equilibrium of the step);
   7. 3 + 5 together;
-  8. the serialized transport of the authors (restore, today's solver).
+  8. the secant Newton matrix along the iterate + the noise-aware acceptance (issue 12's
+     solver; the only variant of those re-judged by the ensemble that passed cheaper);
+  9. the serialized transport of the authors (restore, today's solver).
 
 Printed per variant (medians over the repeats, their range in brackets): the verdicts
 (``studies.ensemble.judge``: PASS count, the worst quantity and its largest distance in units
@@ -72,6 +74,7 @@ VARIANTS = [
     ("stall cut", STALL_CUT),
     ("secant first iterate", {"solver.predictor": "secant"}),
     ("rate correction + stall cut", {**RATE_CORRECTION, **STALL_CUT}),
+    ("secant along the iterate + noise-aware", {**SECANT, **NOISE_AWARE}),
     ("serialized (authors), today's solver", {"parallel.transport": "serialized"}),
 ]
 SERIALIZED = len(VARIANTS)
