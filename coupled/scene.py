@@ -606,7 +606,7 @@ def _check_solver(d):
         _fail("solver", "rate_correction", f"needs solver.trial_rate < 1 and solver.two_pass "
               f"= false (it corrects the cheap rate's stress), got trial_rate = "
               f"{sv['trial_rate']!r}, two_pass = {sv['two_pass']!r}")
-    if d["solver"]["two_pass"] and d["material"]["kind"] == "dem" and \
+    if sv["two_pass"] and d["material"]["kind"] == "dem" and \
             d["rve"]["update"] != "restore":
         _fail("solver", "two_pass", f"needs rve.update = 'restore' (a straight re-solve "
               f"commits), got rve.update = {d['rve']['update']!r}")

@@ -45,14 +45,12 @@ import re
 import sys
 from pathlib import Path
 
-import numpy as np
-
 from coupled.scene import load_scene
 from studies.cli import parse_overrides, first_steps, packing_provider
 from studies.compare import ratio_text
 from studies.ensemble import (BY_NAME, Ensemble, cost_lines, divergence_line, judge,
-                              leave_one_out, member_name, member_overrides, run_cost,
-                              run_members, run_one,
+                              leave_one_out, median_range, member_name, member_overrides,
+                              run_cost, run_members, run_one,
                               tolerance_table, verdict_table)
 
 TODAY = {"rve.update": "restore", "parallel.transport": "resident", "solver.secant": False,
@@ -211,15 +209,11 @@ def ensemble_lines(ens: Ensemble) -> list[str]:
 def aggregate(k, name, runs: list[dict]) -> dict:
     """A variant's repeats as one row: each cost's median and range, the verdicts' PASS count
     and their worst quantity at its largest distance."""
-    def stat(key):
-        v = [r[key] for r in runs if r.get(key) is not None]
-        return {"median": float(np.median(v)), "min": float(min(v)), "max": float(max(v))} \
-            if v else None
     worst = max(runs, key=lambda r: r["distance"])
     return dict(k=k, variant=name, runs=runs, passed=sum(r["passed"] for r in runs),
                 repeats=len(runs), worst_label=worst["worst_label"], distance=worst["distance"],
                 completed=all(r["completed"] for r in runs),
-                **{key: stat(key) for key in ("rounds_per_step", "solve_equivalents",
+                **{key: median_range(runs, key) for key in ("rounds_per_step", "solve_equivalents",
                                               "dem_steps", "cut_steps", "failed_share",
                                               "seconds_per_step")})
 

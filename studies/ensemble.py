@@ -360,14 +360,19 @@ class Ensemble:
 
     def cost_summary(self) -> dict:
         """Median and range over the members of rounds per step, DEM steps, cut steps."""
-        out = {}
-        for key in ("rounds_per_step", "dem_steps", "cut_steps", "solve_equivalents_per_step",
-                    "solve_equivalents"):
-            v = [c[key] for c in self.costs.values() if c.get(key) is not None]
-            if v:
-                out[key] = {"median": float(np.median(v)), "min": float(np.min(v)),
-                            "max": float(np.max(v))}
-        return out
+        costs = list(self.costs.values())
+        out = {key: median_range(costs, key)
+               for key in ("rounds_per_step", "dem_steps", "cut_steps",
+                           "solve_equivalents_per_step", "solve_equivalents")}
+        return {k: v for k, v in out.items() if v is not None}
+
+
+def median_range(rows: list[dict], key: str) -> dict | None:
+    """{median, min, max} of ``key`` over the rows that have it (None if none has)."""
+    v = [r[key] for r in rows if r.get(key) is not None]
+    if not v:
+        return None
+    return {"median": float(np.median(v)), "min": float(np.min(v)), "max": float(np.max(v))}
 
 
 def _json(x):

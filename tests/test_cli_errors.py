@@ -21,6 +21,7 @@ from typing import Callable
 import pytest
 
 from scenes import Raw, dem_scene, le_scene
+from tmpfs import small_disk
 
 EXE = str(Path(sys.executable).with_name("femxdem"))
 
@@ -260,16 +261,8 @@ def test_a_second_run_on_a_working_run_folder_is_refused(work):
 
 def test_disk_full_is_one_line_naming_the_file(work):
     """A run whose folder is on a 200 kB tmpfs: ENOSPC (from HDF5, in its own words)."""
-    disk = work / "small_disk"
-    disk.mkdir()
-    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=200k", "tmpfs", str(disk)],
-                             capture_output=True, text=True)
-    if mounted.returncode != 0:
-        pytest.skip(f"cannot mount a small tmpfs here: {mounted.stderr.strip()}")
-    try:
+    with small_disk(work / "small_disk", "200k") as disk:
         r = femxdem(*LE, "--set", "loading.steps=100", "--out", disk / "run", cwd=work)
-    finally:
-        subprocess.run(["umount", str(disk)])
     assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
     last = r.stderr.strip().splitlines()[-1]
     assert f"disk full while writing {disk / 'run'}" in last and "--resume" in last, r.stderr

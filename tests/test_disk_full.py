@@ -11,12 +11,12 @@ from __future__ import annotations
 
 import errno
 import os
-import subprocess
 from pathlib import Path
 
 import pytest
 
 from scenes import le_scene
+from tmpfs import small_disk
 from studies.cli import explain
 
 LE_SCENE = le_scene("le-disk", 3)
@@ -25,14 +25,8 @@ LE_SCENE = le_scene("le-disk", 3)
 @pytest.fixture
 def disk(tmp_path):
     """A 1 MB tmpfs (root only: skipped elsewhere), unmounted after the test."""
-    d = tmp_path / "disk"
-    d.mkdir()
-    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(d)],
-                       capture_output=True, text=True)
-    if r.returncode != 0:
-        pytest.skip(f"cannot mount a small tmpfs here: {r.stderr.strip()}")
-    yield d
-    subprocess.run(["umount", "-l", str(d)])
+    with small_disk(tmp_path / "disk", "1m") as d:
+        yield d
 
 
 def fill(disk: Path) -> None:

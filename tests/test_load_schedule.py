@@ -16,6 +16,7 @@ import xarray as xr
 from coupled.fem import axial_loading, load_schedule
 from coupled.scene import SceneError, bounds, check_value, load_scene, validate_scene
 from scenes import le_scene
+from test_coupled_run import results
 
 ROOT = Path(__file__).resolve().parents[1]
 EXE = str(Path(sys.executable).with_name("femxdem"))
@@ -171,17 +172,6 @@ def log(m):
         os.kill(os.getpid(), signal.SIGKILL)
 run_scene(load_scene(sys.argv[1]), sys.argv[2], log=log, resume=sys.argv[4] == "resume")
 """
-VOLATILE_ATTRS = ("created", "host", "wall_seconds", "femxdem_version", "scene")
-
-
-def _results(run_dir) -> xr.Dataset:
-    with xr.open_dataset(Path(run_dir) / "results.nc", engine="h5netcdf") as ds:
-        ds = ds.load()
-    for k in VOLATILE_ATTRS:
-        ds.attrs.pop(k, None)
-    return ds
-
-
 def _run(*args, cwd):
     r = subprocess.run([*map(str, args)], cwd=cwd, capture_output=True, text=True, timeout=300)
     return r
@@ -206,7 +196,7 @@ def test_a_graded_run_killed_and_resumed_equals_the_uninterrupted_one(tmp_path):
     r = _run(EXE, "run", scene, "--out", killed, "--resume", cwd=tmp_path)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     assert "resumed from" in r.stdout and "at step 6" in r.stdout
-    a, b = _results(tmp_path / "full"), _results(killed)
+    a, b = results(tmp_path / "full"), results(killed)
     xr.testing.assert_identical(a, b)
     # step k of results.nc is the k-th step of the schedule, at its strain
     assert a["step"].values.tolist() == list(range(10))

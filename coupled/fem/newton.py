@@ -42,11 +42,11 @@ from .options import SolverOptions
 from .predictor import Predictors
 from .records import Checkpointing, IterationInfo, Outcome, StepRecord, TrialState
 from .residual import Residuals
+from .secant import NewtonMatrix, SecantPairs
 
 # rate correction: a re-solve of a cheap iterate that misses by more than this many times
 # the cheap round's own residual misses by the rate's error, not by the noise of two solves
 RATE_GAP = 2.0
-from .secant import NewtonMatrix, SecantPairs
 
 __all__ = ["ElementInversion", "FEMError", "Increment", "IterationInfo", "LinearSolverError",
            "NonFiniteResponse", "NotConverged", "SOFTENED_RISE", "Solver", "SolverOptions",
