@@ -45,6 +45,8 @@ import re
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from coupled.scene import load_scene
 from studies.cli import parse_overrides, first_steps, packing_provider
 from studies.compare import ratio_text
@@ -169,10 +171,21 @@ def member_zero(ens: Ensemble) -> Path:
     return Path(ens.members[member_name(0)])
 
 
+def straight_resolves(folder: Path, summary: dict) -> tuple[float | None, float | None]:
+    """The full-rate re-solves of cheap iterates: the share within the scene's rtol_force at
+    once, and their median force residual (None where the run made none)."""
+    rf = [f for step in summary.get("confirm_residuals", []) for f in step]
+    if not rf:
+        return None, None
+    rtol = load_scene(folder / "scene.toml").solver.rtol_force
+    return float(np.mean(np.asarray(rf) <= rtol)), float(np.median(rf))
+
+
 def row(k, name, folder, ens: Ensemble) -> dict:
     s = json.loads((folder / "summary.json").read_text())
     c = run_cost(folder)
     v = judge(folder, ens)
+    resolve_pass, resolve_rf = straight_resolves(folder, s)
     return dict(k=k, variant=name, folder=str(folder), rounds_per_step=c["rounds_per_step"],
                 rounds=c["rounds"], cut_steps=c["cut_steps"], dem_steps=c["dem_steps"],
                 solve_equivalents=c["solve_equivalents"],
@@ -182,7 +195,7 @@ def row(k, name, folder, ens: Ensemble) -> dict:
                 outside_share=s["outside_dem_stepping_share"], completed=s["completed"],
                 passed=v.passed, worst=v.worst, worst_label=BY_NAME[v.worst].label,
                 distance=v.distance, verdict=v.line(), cost=v.cost, quantities=v.rows,
-                noise=s.get("noise"))
+                noise=s.get("noise"), resolve_pass=resolve_pass, resolve_rf=resolve_rf)
 
 
 def verdict_cells(r: dict) -> str:
@@ -215,6 +228,7 @@ def aggregate(k, name, runs: list[dict]) -> dict:
                 completed=all(r["completed"] for r in runs),
                 **{key: median_range(runs, key) for key in ("rounds_per_step", "solve_equivalents",
                                               "dem_steps", "cut_steps", "failed_share",
+                                              "resolve_pass", "resolve_rf",
                                               "seconds_per_step")})
 
 
@@ -240,8 +254,9 @@ def _print(rows, ens: Ensemble, a, base) -> None:
     ref = next(r for r in rows if r["k"] == 1)
     print("\n| variant | runs PASS | worst quantity (largest distance, × its tolerance) | "
           "rounds / step | full-solve equivalents | DEM steps vs 1 | cut steps | rounds in "
-          "failed attempts | s / load step |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          "failed attempts | straight re-solves within rtol at once | their residual | "
+          "s / load step |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         member = " (members)" if r["k"] == 1 else ""
         print(f"| {r['k']}. {r['variant']}{member} | {r['passed']}/{r['repeats']} | "
@@ -250,6 +265,8 @@ def _print(rows, ens: Ensemble, a, base) -> None:
               f"{_ratio(r['dem_steps'], ref['dem_steps'])} | "
               f"{_spread(r['cut_steps'], '{:.0f}')} | "
               f"{_spread(r['failed_share'], '{:.0f} %', 100.0)} | "
+              f"{_spread(r['resolve_pass'], '{:.0f} %', 100.0)} | "
+              f"{_spread(r['resolve_rf'], '{:.3f}')} | "
               f"{_spread(r['seconds_per_step'])} |")
     print("\nmedians over the repeats (their range in brackets); variant 1's runs are the "
           "ensemble's members, judged against an ensemble that holds them (the leave-one-out "
