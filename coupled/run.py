@@ -115,9 +115,13 @@ class Run:
         self.n_gauss = self.spec.n_elements * 8
         self.state0 = self._load_checkpoint() if resume else None
         self.model, self.rve_ids = self._build_material(provide_packing)
+        # a model of kind "response" gives the first iterate, one of kind "secant" the
+        # Newton matrix of the corrections (surrogate.data.KINDS)
+        first = getattr(predictor, "kind", "secant") == "response"
         if predictor is not None:
-            log(f"warm start: the Newton matrix from {predictor!r} where it is trusted; the "
-                "DEM evaluates every iterate and produces every committed state")
+            what = "each step's first iterate" if first else "the Newton matrix"
+            log(f"warm start: {what} from {predictor!r} where it is trusted; the DEM "
+                "evaluates every iterate and produces every committed state")
         self.solve_log = None
         if scene.outputs.log and scene.material.kind == "dem":
             self.solve_log = SolveLog(
@@ -126,7 +130,8 @@ class Run:
                 truncate_to=int(self.state0["log_rows"]) if resume else None)
         self.solver = Solver(self.spec, self.model, self.bc, solver_options(scene),
                              pressure=scene.loading.confining, observers=[self.solve_log],
-                             newton_matrix=predictor)
+                             newton_matrix=None if first else predictor,
+                             first_iterate_model=predictor if first else None)
         self.outputs = RunOutputs(scene, self.spec, self.out)
         if resume:
             self.solver.load_state(self.state0)
@@ -253,6 +258,22 @@ class Run:
         out_step = nxt % self.scene.outputs.every == 0 or nxt == self.scene.load_steps
         self.model.plan_diagnostics(None if out_step else self.outputs.tracked)
 
+    def _first_iterate_summary(self, recs) -> dict:
+        """Per committed (sub)step: the first iterate's distance to the committed increment,
+        the non-ML one's where a learned one replaced it, the share of points trusted; and
+        the step after which the learned one was off (None: on throughout, or none given)."""
+        from .fem.predictor import LEARNED_STRIKES
+        worse, off = 0, None
+        for r in recs:
+            if r.nonml_distance is not None and r.first_distance > r.nonml_distance:
+                worse += 1
+                if worse == LEARNED_STRIKES:
+                    off = r.step
+        return {"distance": [r.first_distance for r in recs],
+                "nonml_distance": [r.nonml_distance for r in recs],
+                "learned_trusted": [r.learned_trusted for r in recs],
+                "learned_worse_steps": worse, "learned_off_after_step": off}
+
     def _summary(self, t_solver, t_out, failure):
         wall = time.perf_counter() - self.t_start
         recs = self.solver.records
@@ -289,6 +310,7 @@ class Run:
             "confirm_residuals": [[float(f) for f in r.confirm_residuals] for r in recs],
             "stall_stops": self.solver.stall_stops,
             "restores": st.restores,
+            "first_iterate": self._first_iterate_summary(recs),
             "predictor": None if self.solver.newton_matrix is None else {
                 "model": self.solver.newton_matrix.path,
                 "learned_points": sum(a for _, a, _ in self.solver.matrix_history),

@@ -27,7 +27,13 @@ so a cost is a median with its spread), every setting it depends on given explic
   7. 3 + 5 together;
   8. the secant Newton matrix along the iterate + the noise-aware acceptance (issue 12's
      solver; the only variant of those re-judged by the ensemble that passed cheaper);
-  9. the serialized transport of the authors (restore, today's solver).
+  9. the serialized transport of the authors (restore, today's solver);
+
+and with ``--model MODEL`` (``femxdem train --kind response``, trained on other seeds' data:
+issue 23) the learned first iterate:
+
+ 10. 1 with each step's first iterate from the model (coupled.fem.predictor);
+ 11. 8 with the same.
 
 Printed per variant (medians over the repeats, their range in brackets): the verdicts
 (``studies.ensemble.judge``: PASS count, the worst quantity and its largest distance in units
@@ -78,6 +84,9 @@ VARIANTS = [
     ("serialized (authors), today's solver", {"parallel.transport": "serialized"}),
 ]
 SERIALIZED = len(VARIANTS)
+LEARNED = [("learned first iterate", {}),
+           ("learned first iterate + secant along the iterate + noise-aware",
+            {**SECANT, **NOISE_AWARE})]
 
 
 def slug(name: str) -> str:
@@ -102,7 +111,17 @@ def main(argv=None):
                     help="scene overrides for every run (e.g. specimen.elements=[1,1,2])")
     ap.add_argument("--only", type=int, nargs="+", metavar="K",
                     help="run only these variants (1-based; 1 and the ensemble always run)")
+    ap.add_argument("--model", help="a response model (femxdem train --kind response): adds "
+                    "variants 10 and 11, the learned first iterate")
     a = ap.parse_args(argv)
+    model, variants = None, list(VARIANTS)
+    if a.model:
+        from surrogate import MatrixPredictor
+        model = MatrixPredictor.load(a.model)
+        if model.kind != "response":
+            raise SystemExit(f"--model {a.model}: a model of kind 'response' gives the "
+                             f"first iterate; this one is of kind {model.kind!r}")
+        variants += [(f"{name} ({model.data_hash[:8]})", over) for name, over in LEARNED]
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     if a.ensemble:
@@ -117,10 +136,10 @@ def main(argv=None):
                          f"got {a.repeats}")
     base = load_scene(a.scene, common)
     provide = packing_provider(log=lambda m: None)
-    chosen = sorted(set(a.only or range(1, len(VARIANTS) + 1)) | {1})
+    chosen = sorted(set(a.only or range(1, len(variants) + 1)) | {1})
     rows = []
     for k in chosen:
-        name, over = VARIANTS[k - 1]
+        name, over = variants[k - 1]
         runs = []
         # variant 1's runs are all the members (the cost distribution others are read
         # against); the serialized transport (only slower, never other numbers) runs once
@@ -131,7 +150,8 @@ def main(argv=None):
             if k != 1:   # kept when finished, resumed when interrupted
                 run_one(a.scene, folder, {**common, **over, **member_overrides(base, r)},
                         log=lambda m: print(m, flush=True), provide=provide,
-                        label=f"{k}. {name}, repeat {r}")
+                        label=f"{k}. {name}, repeat {r}",
+                        predictor=model if k > len(VARIANTS) else None)
             runs.append(row(k, name, folder, ens))
         rows.append(aggregate(k, name, runs))
     _print(rows, ens, a, base)
@@ -181,11 +201,23 @@ def straight_resolves(folder: Path, summary: dict) -> tuple[float | None, float 
     return float(np.mean(np.asarray(rf) <= rtol)), float(np.median(rf))
 
 
+def logged_first_distances(folder: Path) -> list[float]:
+    """The committed attempts' first-iterate distances read from the RVE log, for runs made
+    before summary.json recorded them (studies.first_iterate; [] where it cannot tell)."""
+    from studies.first_iterate import attempts
+    try:
+        return [a["distance"][0] for a in attempts(folder)]
+    except (ValueError, IndexError, KeyError, FileNotFoundError):
+        return []
+
+
 def row(k, name, folder, ens: Ensemble) -> dict:
     s = json.loads((folder / "summary.json").read_text())
     c = run_cost(folder)
     v = judge(folder, ens)
     resolve_pass, resolve_rf = straight_resolves(folder, s)
+    first = s.get("first_iterate") or {}
+    med = lambda v: float(np.median(v)) if v else None  # noqa: E731
     return dict(k=k, variant=name, folder=str(folder), rounds_per_step=c["rounds_per_step"],
                 rounds=c["rounds"], cut_steps=c["cut_steps"], dem_steps=c["dem_steps"],
                 solve_equivalents=c["solve_equivalents"],
@@ -195,7 +227,12 @@ def row(k, name, folder, ens: Ensemble) -> dict:
                 outside_share=s["outside_dem_stepping_share"], completed=s["completed"],
                 passed=v.passed, worst=v.worst, worst_label=BY_NAME[v.worst].label,
                 distance=v.distance, verdict=v.line(), cost=v.cost, quantities=v.rows,
-                noise=s.get("noise"), resolve_pass=resolve_pass, resolve_rf=resolve_rf)
+                noise=s.get("noise"), resolve_pass=resolve_pass, resolve_rf=resolve_rf,
+                first_distance=med([d for d in first.get("distance", []) if d is not None]
+                                   or logged_first_distances(folder)),
+                nonml_distance=med([d for d in first.get("nonml_distance", [])
+                                    if d is not None]),
+                learned_off=first.get("learned_off_after_step"))
 
 
 def verdict_cells(r: dict) -> str:
@@ -229,7 +266,9 @@ def aggregate(k, name, runs: list[dict]) -> dict:
                 **{key: median_range(runs, key) for key in ("rounds_per_step", "solve_equivalents",
                                               "dem_steps", "cut_steps", "failed_share",
                                               "resolve_pass", "resolve_rf",
-                                              "seconds_per_step")})
+                                              "first_distance", "nonml_distance",
+                                              "seconds_per_step")},
+                learned_off=[r["learned_off"] for r in runs])
 
 
 def _spread(s, fmt="{:.1f}", scale=1.0) -> str:
@@ -238,6 +277,18 @@ def _spread(s, fmt="{:.1f}", scale=1.0) -> str:
     text = fmt.format(scale * s["median"])
     if s["max"] > s["min"]:
         text += f" ({fmt.format(scale * s['min'])}–{fmt.format(scale * s['max'])})"
+    return text
+
+
+def _first_cell(r) -> str:
+    """Median first-iterate distance; with a learned one, the non-ML one's beside it and the
+    steps after which the model was off."""
+    text = _spread(r["first_distance"], "{:.1f} %", 100.0)
+    if r["nonml_distance"] is not None:
+        off = [x for x in r["learned_off"] if x is not None]
+        text += (f" ({_spread(r['nonml_distance'], '{:.1f} %', 100.0)}; off after step "
+                 f"{', '.join(map(str, off))})" if off else
+                 f" ({_spread(r['nonml_distance'], '{:.1f} %', 100.0)})")
     return text
 
 
@@ -255,8 +306,9 @@ def _print(rows, ens: Ensemble, a, base) -> None:
     print("\n| variant | runs PASS | worst quantity (largest distance, × its tolerance) | "
           "rounds / step | full-solve equivalents | DEM steps vs 1 | cut steps | rounds in "
           "failed attempts | straight re-solves within rtol at once | their residual | "
+          "first iterate's distance to the committed increment (the non-ML one's) | "
           "s / load step |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         member = " (members)" if r["k"] == 1 else ""
         print(f"| {r['k']}. {r['variant']}{member} | {r['passed']}/{r['repeats']} | "
@@ -267,7 +319,7 @@ def _print(rows, ens: Ensemble, a, base) -> None:
               f"{_spread(r['failed_share'], '{:.0f} %', 100.0)} | "
               f"{_spread(r['resolve_pass'], '{:.0f} %', 100.0)} | "
               f"{_spread(r['resolve_rf'], '{:.3f}')} | "
-              f"{_spread(r['seconds_per_step'])} |")
+              f"{_first_cell(r)} | {_spread(r['seconds_per_step'])} |")
     print("\nmedians over the repeats (their range in brackets); variant 1's runs are the "
           "ensemble's members, judged against an ensemble that holds them (the leave-one-out "
           "verdicts below are their honest check)")

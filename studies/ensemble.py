@@ -79,9 +79,10 @@ def run_members(scene_path, out, ks, overrides: dict | None = None, log=print, p
 
 
 def run_one(scene_path, folder: Path, overrides: dict, log=print, provide=None,
-            label: str = "") -> Path:
+            label: str = "", predictor=None) -> Path:
     """One run of the scene with ``overrides`` into ``folder``: kept when finished, resumed
-    when it has a checkpoint of the same scene, else started."""
+    when it has a checkpoint of the same scene, else started. ``predictor``: a warm start's
+    model (coupled.run.run_scene)."""
     from coupled.run import run_scene
     from coupled.scene import load_scene
     from rve_sampling.packing import packing_provider
@@ -98,6 +99,7 @@ def run_one(scene_path, folder: Path, overrides: dict, log=print, provide=None,
     provide = provide or packing_provider(log=lambda m: None)
     folder.parent.mkdir(parents=True, exist_ok=True)   # kept_out/, power/, ... of the study
     s = run_scene(scene, folder, provide, resume=resume, overwrite=not resume,
+                  predictor=predictor,
                   log=lambda m: log(f"  {label}: {m}") if m.startswith(("step", "run stopped"))
                   else None)
     if not s["completed"]:

@@ -38,6 +38,10 @@ def build_parser(prog: str = "femxdem train") -> argparse.ArgumentParser:
     ap.add_argument("--allow-worse", action="store_true",
                     help="write the model even if it loses to eq. 9 on validation")
     ap.add_argument("--threads", type=int, default=1, help="torch threads while training")
+    ap.add_argument("--kind", choices=("secant", "response"), default="secant",
+                    help="secant: the Newton matrix of the corrections (secant pairs of "
+                    "Newton trials); response: the step's first iterate (every solve against "
+                    "its committed start state)")
     return ap
 
 
@@ -54,7 +58,7 @@ def main_train(argv=None) -> int:
                        weight_decay=args.weight_decay, rotations=args.rotations,
                        floor=args.floor, min_rel=args.min_rel, max_rel=args.max_rel,
                        ahead=args.ahead, min_pressure=args.min_pressure,
-                       allow_worse=args.allow_worse, threads=args.threads)
+                       allow_worse=args.allow_worse, threads=args.threads, kind=args.kind)
     except ModelWorse as exc:
         print(f"femxdem train: {exc}", file=sys.stderr)
         return 1

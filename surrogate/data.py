@@ -20,6 +20,14 @@ row also gives the pair (committed increment, stress change) of the step it ends
 per-point secant baseline (coupled.fem.secant) of the next step's trials, stored with them
 as ``prev_s``, ``prev_y`` (NaN where there is none).
 
+``kind = "response"`` (the learned first iterate, issue 23) pairs every solve with the state
+it started from instead: state (σ_n, D_n) = the committed ``stress_before`` and
+``tangent_before``, the increment H = its ∇Δu (so h is the direction it loads the point in),
+s = sym H, y = σ − σ_n — the secant from the committed state that a first iterate needs.
+Every row of a restore log is one (each trial is a straight solve from the committed state),
+as is every row of a dataset; rows whose stress fell below ``min_pressure`` of the start's are
+dropped as above. It needs the ``tangent_before`` column (schema ≥ 1.1).
+
 Sources: coupled logs (``rve_log.h5`` of restore runs: every Newton trial is a row) and
 datasets whose sampler solved a fan of trial increments around each committed state
 (``surrogate.synthetic.write_dataset(fan=...)``); datasets of committed paths alone hold
@@ -39,6 +47,9 @@ from .features import sym, to_mandel
 
 VARIABLES = ("run_id", "path_id", "gauss_point", "step", "committed", "grad_du",
              "stress_before", "stress", "tangent")
+KINDS = ("secant", "response")
+"""What a model learns: the secant between Newton trials (its Newton matrix), or the response
+from the committed state (its first iterate)."""
 
 
 @dataclass
@@ -100,8 +111,9 @@ def _norm(x: np.ndarray) -> np.ndarray:
 
 
 def load_pairs(paths, *, min_rel: float = 1e-2, max_rel: float = 1.0, ahead: int = 3,
-               min_pressure: float = 0.1) -> SecantPairs:
-    """The secant pairs of one or more rve_solve files (see the module docstring).
+               min_pressure: float = 0.1, kind: str = "secant") -> SecantPairs:
+    """The secant pairs of one or more rve_solve files (see the module docstring); ``kind``
+    "response": the pairs of each solve with its committed start state.
 
     ``data_hash`` is the sha256 of the selected pairs, file after file (not of file names
     or creation times). ValueError when no file holds a pair.
@@ -115,11 +127,14 @@ def load_pairs(paths, *, min_rel: float = 1e-2, max_rel: float = 1.0, ahead: int
         raise ValueError(f"min_rel must be in [0, 1), got {min_rel}")
     if ahead < 1:
         raise ValueError(f"ahead must be >= 1, got {ahead}")
+    if kind not in KINDS:
+        raise ValueError(f"kind must be one of {', '.join(KINDS)}, got {kind!r}")
     versions = [check_file(p) for p in paths]
+    if kind == "response":
+        return _response_pairs(paths, versions, min_pressure)
     h = hashlib.sha256(f"femxdem secant pairs v2 min_rel={min_rel} max_rel={max_rel} "
                        f"ahead={ahead} min_pressure={min_pressure}".encode())
-    out = {k: [] for k in ("i", "j", "prev")}
-    cols, groups, offset = [], [], 0
+    blocks = _Blocks(h)
     counts = dict(trials=0, pairs=0, dropped_small=0, dropped_large=0, dropped_pressure=0)
     for path in paths:
         r = S.read_records(path, list(VARIABLES))
@@ -154,32 +169,83 @@ def load_pairs(paths, *, min_rel: float = 1e-2, max_rel: float = 1.0, ahead: int
                         continue
                     ii.append(i), jj.append(j), pp.append(prev)
         ii, jj, pp = (np.asarray(a, np.int64) for a in (ii, jj, pp))
-        nan = np.full((len(ii), 3, 3), np.nan)
-        has = pp >= 0
-        prev_s, prev_y = nan.copy(), nan.copy()
-        prev_s[has] = sym(r["grad_du"][pp[has]])
-        prev_y[has] = r["stress"][pp[has]] - r["stress_before"][pp[has]]
-        block = dict(stress=r["stress"][ii], tangent=r["tangent"][ii], grad_du=r["grad_du"][ii],
-                     s=sym(r["grad_du"][jj] - r["grad_du"][ii]),
-                     y=r["stress"][jj] - r["stress"][ii], prev_s=prev_s, prev_y=prev_y)
-        block = {k: np.ascontiguousarray(v, np.float64) for k, v in block.items()}
-        for v in block.values():
-            h.update(v.tobytes())
-        uniq, inv = np.unique(point[ii].astype(str), return_inverse=True) if len(ii) \
-            else (np.array([]), np.zeros(0, np.int64))
-        h.update("\x01".join(uniq.tolist()).encode())
-        cols.append(block)
-        groups.append(np.asarray(inv, np.int64) + offset)
-        offset += len(uniq)
+        prev_s, prev_y = _previous(r, pp)
+        blocks.add(point[ii], stress=r["stress"][ii], tangent=r["tangent"][ii],
+                   grad_du=r["grad_du"][ii], s=sym(r["grad_du"][jj] - r["grad_du"][ii]),
+                   y=r["stress"][jj] - r["stress"][ii], prev_s=prev_s, prev_y=prev_y)
         counts["pairs"] += len(ii)
-    data = {k: np.concatenate([c[k] for c in cols]) for k in cols[0]}
-    if not len(data["s"]):
-        raise ValueError(f"no secant pairs in {', '.join(paths)}: they come from Newton "
-                         "trials of restore runs (a coupled rve_log.h5) or datasets sampled "
-                         f"with trial fans ({counts})")
-    return SecantPairs(**data, groups=np.concatenate(groups),
-                       schema_version=max(versions, key=S.parse_version),
-                       data_hash=h.hexdigest(), files=paths, counts=counts)
+    return blocks.pairs(paths, versions, counts, empty=(
+        f"no secant pairs in {', '.join(paths)}: they come from Newton trials of restore "
+        f"runs (a coupled rve_log.h5) or datasets sampled with trial fans ({counts})"))
+
+
+def _previous(r: dict, prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(prev_s, prev_y) of the committed rows ``prev`` (NaN where -1: no such row)."""
+    has = prev >= 0
+    prev_s, prev_y = np.full((len(prev), 3, 3), np.nan), np.full((len(prev), 3, 3), np.nan)
+    prev_s[has] = sym(r["grad_du"][prev[has]])
+    prev_y[has] = r["stress"][prev[has]] - r["stress_before"][prev[has]]
+    return prev_s, prev_y
+
+
+class _Blocks:
+    """The pairs of file after file: hashed into ``h``, grouped by Gauss point / path."""
+
+    def __init__(self, h):
+        self.h, self.cols, self.groups, self.offset = h, [], [], 0
+
+    def add(self, points: np.ndarray, **arrays) -> None:
+        block = {n: np.ascontiguousarray(v, np.float64) for n, v in arrays.items()}
+        for v in block.values():
+            self.h.update(v.tobytes())
+        uniq, inv = np.unique(points.astype(str), return_inverse=True) if len(points) \
+            else (np.array([]), np.zeros(0, np.int64))
+        self.h.update("\x01".join(uniq.tolist()).encode())
+        self.cols.append(block)
+        self.groups.append(np.asarray(inv, np.int64) + self.offset)
+        self.offset += len(uniq)
+
+    def pairs(self, paths, versions, counts, empty: str) -> SecantPairs:
+        data = {n: np.concatenate([c[n] for c in self.cols]) for n in self.cols[0]}
+        if not len(data["s"]):
+            raise ValueError(empty)
+        return SecantPairs(**data, groups=np.concatenate(self.groups),
+                           schema_version=max(versions, key=S.parse_version),
+                           data_hash=self.h.hexdigest(), files=list(paths), counts=counts)
+
+
+def _response_pairs(paths, versions, min_pressure: float) -> SecantPairs:
+    """kind "response" (the module docstring): one pair per solve, from its start state."""
+    blocks = _Blocks(hashlib.sha256(f"femxdem response pairs v1 min_pressure={min_pressure}"
+                                    .encode()))
+    counts = dict(trials=0, pairs=0, dropped_small=0, dropped_large=0, dropped_pressure=0)
+    for path in paths:
+        try:
+            r = S.read_records(path, [*VARIABLES, "tangent_before"])
+        except KeyError:
+            raise ValueError(f"{path}: response pairs need the tangent_before column "
+                             "(schema >= 1.1)") from None
+        point = np.array([f"{a}\x00{b}\x00{c}" for a, b, c in
+                          zip(r["run_id"], r["path_id"], r["gauss_point"])], dtype=object)
+        ends = {(point[k], r["stress"][k].tobytes()): k
+                for k in np.flatnonzero(np.asarray(r["committed"], bool))}
+        p0 = -np.trace(r["stress_before"], axis1=1, axis2=2) / 3.0
+        p = -np.trace(r["stress"], axis1=1, axis2=2) / 3.0
+        size = _norm(r["grad_du"])
+        ok = (p0 > 0) & (size > 0) & np.isfinite(r["tangent_before"]).reshape(len(p), -1).all(1)
+        keep = ok & (p > min_pressure * p0)
+        counts["trials"] += len(point)
+        counts["dropped_pressure"] += int((~keep).sum())
+        k = np.flatnonzero(keep)
+        prev = np.array([ends.get((point[i], r["stress_before"][i].tobytes()), -1) for i in k],
+                        np.int64)
+        prev_s, prev_y = _previous(r, prev)
+        blocks.add(point[k], stress=r["stress_before"][k], tangent=r["tangent_before"][k],
+                   grad_du=r["grad_du"][k], s=sym(r["grad_du"][k]),
+                   y=r["stress"][k] - r["stress_before"][k], prev_s=prev_s, prev_y=prev_y)
+        counts["pairs"] += len(k)
+    return blocks.pairs(paths, versions, counts,
+                        empty=f"no response pairs in {', '.join(paths)} ({counts})")
 
 
 def split_by_group(groups: np.ndarray, val_fraction: float, seed: int):

@@ -122,6 +122,8 @@ def check_model(content, where) -> Ensemble:
         raise bad("x_std must be positive")
     if not 0.0 < content["floor"] < 1.0:
         raise bad(f"floor {content['floor']} not in (0, 1)")
+    if content.get("kind", "secant") not in ("secant", "response"):   # (no kind: secant)
+        raise bad(f"kind {content.get('kind')!r}: must be 'secant' or 'response'")
     cfg = content["network"]
     if cfg.get("n_in") != F.N_INPUTS or cfg.get("n_out") != N_OUTPUTS:
         raise bad(f"network maps {cfg.get('n_in')} -> {cfg.get('n_out')}, features are "

@@ -54,6 +54,11 @@ class MatrixPredictor:
         return self.content["data_hash"]
 
     @property
+    def kind(self) -> str:
+        """"secant" (a Newton matrix of the corrections) or "response" (a first iterate)."""
+        return str(self.content.get("kind", "secant"))
+
+    @property
     def spread_threshold(self) -> float:
         return float(self.content["spread_threshold"])
 

@@ -242,7 +242,7 @@ def train(paths, out, *, members: int = 5, epochs: int = 300, lr: float = 3e-3,
           weight_decay: float = 0.0, rotations: int = 2, floor: float = 0.05,
           min_rel: float = 1e-2, max_rel: float = 1.0, ahead: int = 3,
           min_pressure: float = 0.1, allow_worse: bool = False,
-          threads: int = 1, log=print) -> TrainReport:
+          threads: int = 1, kind: str = "secant", log=print) -> TrainReport:
     """Train on the secant pairs of rve_solve files ``paths``; write ``out`` (model file),
     ``<out>_curves.png`` and ``<out>_metrics.json``.
 
@@ -251,7 +251,8 @@ def train(paths, out, *, members: int = 5, epochs: int = 300, lr: float = 3e-3,
     D_N >= floor · D. Raises ValueError on bad settings (before loading any data) and
     :class:`ModelWorse` — after writing nothing — when the model loses to eq. 9 on
     validation and not ``allow_worse``. The same inputs, seed and ``threads`` give
-    bit-identical models.
+    bit-identical models. ``kind`` (surrogate.data.KINDS): "secant" learns the Newton matrix
+    of the corrections, "response" the secant from the committed state (the first iterate).
     """
     for name, value, ok, allowed in (
             ("epochs", epochs, epochs >= 1, ">= 1 (0 epochs is an untrained model)"),
@@ -263,7 +264,7 @@ def train(paths, out, *, members: int = 5, epochs: int = 300, lr: float = 3e-3,
     check_inputs(paths)
     t0 = time.perf_counter()
     pairs = load_pairs(paths, min_rel=min_rel, max_rel=max_rel, ahead=ahead,
-                       min_pressure=min_pressure)
+                       min_pressure=min_pressure, kind=kind)
     tr, va = split_by_group(pairs.groups, val_fraction, seed)
     train_pairs, val_pairs = pairs.select(tr), pairs.select(va)
     rng = np.random.default_rng([int(seed), 7])
@@ -277,7 +278,7 @@ def train(paths, out, *, members: int = 5, epochs: int = 300, lr: float = 3e-3,
     t_tr = _Tensors(*(torch.cat([getattr(p, f) for p in parts]) for f in ("z", "D", "h", "s", "y")))
     t_va = _tensors(val_pairs, _encode(val_pairs), x_mean, x_std)
     c = pairs.counts
-    log(f"training data: {len(pairs)} secant pairs ({c['trials']} trials; dropped: "
+    log(f"training data: {len(pairs)} {kind} pairs ({c['trials']} trials; dropped: "
         f"{c['dropped_small']} below min_rel {min_rel}, {c['dropped_large']} above max_rel "
         f"{max_rel}, {c['dropped_pressure']} at p below {min_pressure} of the start) from "
         f"{len(pairs.files)} file(s), schema {pairs.schema_version}, hash {pairs.data_hash[:12]}")
@@ -288,7 +289,7 @@ def train(paths, out, *, members: int = 5, epochs: int = 300, lr: float = 3e-3,
                     hidden=list(hidden), batch_size=batch_size, weight_decay=weight_decay,
                     rotations=rotations, floor=floor, min_rel=min_rel, max_rel=max_rel,
                     ahead=ahead, min_pressure=min_pressure,
-                    threads=threads)
+                    threads=threads, kind=kind)
     with _deterministic(threads):
         net = Ensemble(F.N_INPUTS, N_OUTPUTS, members, hidden, "silu", seed).double()
         hist = fit(net, t_tr, t_va, floor=floor, epochs=epochs, lr=lr, batch_size=batch_size,
@@ -296,6 +297,7 @@ def train(paths, out, *, members: int = 5, epochs: int = 300, lr: float = 3e-3,
         tensor = lambda a: torch.from_numpy(np.asarray(a, np.float64))  # noqa: E731
         content = {
             "schema_version": pairs.schema_version, "data_hash": pairs.data_hash,
+            "kind": kind,
             "network": net.config(),
             "state_dict": {k: v.detach().clone() for k, v in net.state_dict().items()},
             "input_names": list(F.INPUT_NAMES),

@@ -13,6 +13,7 @@ import json
 import numpy as np
 import pytest
 
+from coupled.scene import load_scene
 from scenes import dem_scene, le_scene
 from studies import ensemble as E
 
@@ -93,7 +94,6 @@ def test_the_perturbation_changes_the_first_iterate_only(tmp_path):
     """Linear elastic (no chaos, exact Newton): a perturbed first iterate converges to the
     same equilibrium within the tolerance, and the same seed gives the same numbers."""
     from coupled.run import run_scene
-    from coupled.scene import load_scene
     (tmp_path / "le.toml").write_text(LE)
     sc = load_scene(tmp_path / "le.toml")
     ref = run_scene(sc, tmp_path / "a", log=lambda m: None)
@@ -161,3 +161,27 @@ def test_a_material_without_chaos_is_refused(tmp_path):
              "--out", tmp_path / "ens", ok=False)
     assert r.returncode == 2, r.stdout + r.stderr
     assert "did not diverge" in r.stderr.splitlines()[-1], r.stderr
+
+
+@pytest.mark.slow
+def test_the_members_logs_give_the_first_iterate_and_selective_resolve_studies(real):
+    """studies.first_iterate and studies.selective_resolve read real restore runs: every
+    committed attempt is found in the log, its last iterate is the committed one, every failed
+    round was above rtol_force; shares are shares."""
+    from studies.first_iterate import attempts, summary
+    from studies.selective_resolve import selective_share
+    d, _ = real
+    runs = [d / "ens" / f"member-0{k}" for k in range(4)]
+    committed = 0
+    for run in runs:
+        s = json.loads((run / "summary.json").read_text())
+        rtol = load_scene(run / "scene.toml").solver.rtol_force
+        a = attempts(run)
+        assert [len(x["rf"]) for x in a] == s["newton_iterations"]
+        assert all(x["distance"][-1] == 0 and min(x["distance"][:-1], default=1) > 0
+                   and all(f > rtol for f in x["rf"][:-1]) for x in a)
+        committed += len(a)
+        share = selective_share(run / "rve_log.h5", tail_from=1)
+        assert share["point_rounds"] > 0 and 0 <= share["share_below_noise"] <= 1
+    s = summary(runs)
+    assert s["attempts"] == committed and s["closest_failed_distance"][50] > 0

@@ -76,3 +76,26 @@ def test_train_on_a_real_log_and_run_with_the_model(ensemble, tmp_path):
     p = s["predictor"]
     assert s["completed"] and p["learned_points"] + p["fallback_points"] > 0
     assert p["model"] == str(model)
+
+
+def test_a_response_model_from_a_real_log_gives_the_first_iterates_of_a_run(ensemble, tmp_path):
+    """femxdem train --kind response on a member's log (every solve against its committed
+    start state), then femxdem run --surrogate: the model gives each step's first iterate
+    (not the Newton matrix), the run completes, and summary.json holds per step the first
+    iterate's distance to the committed increment beside the non-ML one's."""
+    d, sc = ensemble
+    model = tmp_path / "r.pt"
+    r = femx("train", d / "ens" / "member-01" / "rve_log.h5", "--out", model, "--kind",
+             "response", "--epochs", "30", "--members", "3", "--rotations", "1",
+             "--allow-worse")
+    assert "response pairs" in r.stdout + r.stderr, r.stdout + r.stderr
+    out = tmp_path / "run"
+    r = femx("run", sc, "--surrogate", model, "--out", out)
+    assert "each step's first iterate" in r.stdout, r.stdout
+    s = json.loads((out / "summary.json").read_text())
+    f = s["first_iterate"]
+    assert s["completed"] and s["predictor"] is None
+    assert len(f["distance"]) == len(s["newton_iterations"])
+    used = [k for k, v in enumerate(f["nonml_distance"]) if v is not None]
+    assert used and all(f["distance"][k] >= 0 and 0 <= f["learned_trusted"][k] <= 1
+                        for k in used)

@@ -63,12 +63,16 @@ class Solver(NewtonMatrices, Predictors, Residuals, Convergence, Checkpointing):
     progress: optional callable(IterationInfo).
     observers: :class:`coupled.observers.Observer` instances told of every iteration, trial
     and commit (the solve log, progress).
+    newton_matrix: a learned Newton matrix for the corrections (the warm start, kind
+    "secant"); first_iterate_model: a learned response for the first iterate (kind
+    "response"; coupled.fem.predictor).
     """
 
     def __init__(self, specimen: Specimen, model, bc: BoundaryConditions,
                  options: SolverOptions | None = None, rule: HexS2Rule | None = None,
                  pressure: float = 0.0, progress: Callable[[IterationInfo], None] | None = None,
-                 observers: Iterable[Observer] = (), newton_matrix: NewtonMatrix | None = None):
+                 observers: Iterable[Observer] = (), newton_matrix: NewtonMatrix | None = None,
+                 first_iterate_model: NewtonMatrix | None = None):
         self.spec = specimen
         self.model = model
         self.bc = bc
@@ -77,6 +81,9 @@ class Solver(NewtonMatrices, Predictors, Residuals, Convergence, Checkpointing):
         self.progress = progress
         self.observers = Observers(observers)
         self.newton_matrix = newton_matrix
+        # a learned response: the step's first iterate (coupled.fem.predictor)
+        self.first_iterate_model = first_iterate_model
+        self._first_pair = None     # the attempt's first iterate (H used, H non-ML, trusted)
         self._shaped = None         # points whose current iterate a learned matrix shaped
         self._soften_ok = True     # softened matrices may shape this attempt's iterates
         self._softened = False      # the last correction's matrix was softened (guarded)
@@ -352,7 +359,8 @@ class Solver(NewtonMatrices, Predictors, Residuals, Convergence, Checkpointing):
                          dem_steps=self._step_dem_steps,
                          straight_dem_steps=int(self._straight(tr.H)) if self._straight else 0,
                          failed_rounds=self._failed_rounds, cheap_rounds=self._cheap_rounds,
-                         confirm_residuals=self._confirm_residuals)
+                         confirm_residuals=self._confirm_residuals,
+                         **self._first_iterate_record(tr.H))
         self._step_dem_steps = self._failed_rounds = self._cheap_rounds = 0
         self._confirm_residuals = []
         self.records.append(rec)

@@ -10,6 +10,19 @@
   along_committed), the step solved once with a cheap material model built from what the
   material did last ("extrapolate" at the first step).
 
+A learned first iterate (``first_iterate_model``, the warm start of issue 23: a model of
+kind "response" from ``femxdem train --kind response``) replaces the non-ML one: the step is
+solved with the model as the material, Δσ = D_L(σ_n, D_n, H) : H at every point where it is
+trusted (the committed eq. 9 tangent elsewhere), D_L re-evaluated at the new H
+``LEARNED_SWEEPS`` times; the DEM then evaluates that iterate as any other. At every commit
+the first iterate's distance to the committed increment is recorded (StepRecord
+.first_distance), and with the model also the distance the non-ML iterate would have had
+(.nonml_distance: free, since it is computed but not solved). After ``LEARNED_STRIKES``
+committed steps whose learned iterate lay farther than the non-ML one, the model is off for
+the rest of the run. (The issue words the test as "first residual higher"; the non-ML
+iterate's residual would cost a DEM solve per step, its distance to where the step
+committed costs nothing and is what a first iterate is for.)
+
 A failed attempt may hand its best iterate to the next one (``solver.stall_cut``): the
 halved sub-step then starts from it, scaled to the sub-step, whatever the predictor. An
 ensemble member perturbs the first iterate (``solver.perturbation``) after all of this.
@@ -17,6 +30,13 @@ ensemble member perturbs the first iterate (``solver.perturbation``) after all o
 from __future__ import annotations
 
 import numpy as np
+
+LEARNED_SWEEPS = 3
+"""Re-evaluations of the learned matrix at the learned iterate (it depends on H's direction
+and size)."""
+LEARNED_STRIKES = 2
+"""Committed steps whose learned first iterate lay farther from the committed increment than
+the non-ML one after which the model is off for the run."""
 
 
 class Predictors:
@@ -42,8 +62,46 @@ class Predictors:
             K, lift = asm.stiffness(self.geom, self._newton_tangent(self.model.tangent), x_load,
                                     p_end, prescribed)
             du[free] = self._solve(K, R[free] - lift)
+        nonml, trusted = None, None
+        if seed is None and self.learned_on:
+            nonml = asm.gradient(self.geom, du.reshape(-1, 3))
+            du, trusted = self._learned_first(du, prescribed, x_load, p_end, R)
         if o.perturbation:
             xi = np.random.default_rng([o.perturbation_seed, step, substep,
                                         int(round(frac * 2**20))])
             du[free] *= 1 + o.perturbation * xi.standard_normal(len(free))
+        self._first_pair = (asm.gradient(self.geom, du.reshape(-1, 3)), nonml, trusted)
         return du
+
+    @property
+    def learned_on(self) -> bool:
+        """A learned first iterate is given and has not lost LEARNED_STRIKES steps yet."""
+        return self.first_iterate_model is not None and sum(
+            r.nonml_distance is not None and r.first_distance > r.nonml_distance
+            for r in self.records) < LEARNED_STRIKES
+
+    def _learned_first(self, du, prescribed, x_load, p_end, R):
+        """The step solved with the learned response as the material (the module's doc):
+        (Δu, share of the points where the model was trusted at the last sweep)."""
+        asm, free = self.asm, self.asm.free_dofs
+        stress, tangent = self.model.stress, self.model.tangent
+        for _ in range(LEARNED_SWEEPS):
+            H = asm.gradient(self.geom, du.reshape(-1, 3))
+            D, trusted = self.first_iterate_model.matrix(stress, tangent, H)
+            D = np.where(np.asarray(trusted, bool)[:, None, None, None, None], D, tangent)
+            K, lift = asm.stiffness(self.geom, D if self._floor is None else D + self._floor,
+                                    x_load, p_end, prescribed)
+            du = prescribed.copy()
+            du[free] = self._solve(K, R[free] - lift)
+        return du, float(np.mean(trusted))
+
+    def _first_iterate_record(self, H_committed) -> dict:
+        """StepRecord fields of the committed attempt's first iterate (the module's doc)."""
+        if self._first_pair is None:
+            return {}
+        used, nonml, trusted = self._first_pair
+        n = float(np.linalg.norm(H_committed)) or 1.0
+        dist = lambda h: float(np.linalg.norm(h - H_committed) / n)  # noqa: E731
+        return dict(first_distance=dist(used),
+                    nonml_distance=None if nonml is None else dist(nonml),
+                    learned_trusted=trusted)

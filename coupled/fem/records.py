@@ -57,6 +57,12 @@ class StepRecord:
     cheap_rounds: int = 0           # trials at solver.trial_rate (< 1)
     # relative force residuals of the full-rate re-solves of cheap iterates
     confirm_residuals: list = field(default_factory=list)
+    # the committed attempt's first iterate: its distance |H_0 − H*| / |H*| to the committed
+    # increment; with a learned first iterate also the non-ML one's (which it replaced) and
+    # the share of points where the model was trusted (None otherwise)
+    first_distance: float | None = None
+    nonml_distance: float | None = None
+    learned_trusted: float | None = None
 
 
 @dataclass
