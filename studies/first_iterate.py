@@ -20,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+WITHIN = (0.10, 0.05, 0.02)   # distances after which the rounds still needed are counted
+
 
 def attempts(folder) -> list[dict]:
     """The committed attempts of a run: per attempt, the distance of each round's iterate to
@@ -54,11 +56,17 @@ def attempts(folder) -> list[dict]:
 def summary(runs) -> dict:
     """Over the runs' committed attempts with a failed round: the distance of the closest
     failed iterate (the last before the committed one, as a rule), its residual, and the first
-    iterate's distance."""
+    iterate's distance; over all committed attempts, the rounds still needed after the first
+    iterate within each of WITHIN of the committed one (what a first iterate that good would
+    have left)."""
     closest, closest_rf, first, rounds = [], [], [], []
+    after = {x: [] for x in WITHIN}
     for run in runs:
         for a in attempts(run):
             rounds.append(len(a["rf"]))
+            for x in WITHIN:   # rounds still needed once an iterate came within x
+                k = next(i for i, d in enumerate(a["distance"]) if d <= x)
+                after[x].append(len(a["rf"]) - 1 - k)
             if len(a["rf"]) < 2:
                 continue
             d = np.asarray(a["distance"][:-1])
@@ -69,7 +77,8 @@ def summary(runs) -> dict:
     q = lambda v: {p: float(np.quantile(v, p / 100)) for p in (10, 50, 90)}
     return {"attempts": len(rounds), "committed_at_once": int(sum(r == 1 for r in rounds)),
             "closest_failed_distance": q(closest), "closest_failed_rf": q(closest_rf),
-            "first_iterate_distance": q(first)}
+            "first_iterate_distance": q(first),
+            "rounds_after_within": {x: q(v) for x, v in after.items()}}
 
 
 def main(argv=None) -> int:
@@ -88,6 +97,9 @@ def main(argv=None) -> int:
           f"{pct(s['closest_failed_distance'])}")
     print(f"  its force residual rf:                              "
           + " / ".join(f"{v:.3f}" for v in s["closest_failed_rf"].values()))
+    for x, v in s["rounds_after_within"].items():
+        print(f"  rounds still needed once an iterate was within {100 * x:.0f} %:    "
+              + " / ".join(f"{r:.0f}" for r in v.values()))
     return 0
 
 

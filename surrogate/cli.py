@@ -66,8 +66,8 @@ def main_train(argv=None) -> int:
         print(f"femxdem train: error: {exc}", file=sys.stderr)
         return 2
     v = report.validation
-    print(f"validation on {report.groups_val} held-out Gauss points ({v['pairs']} secant "
-          "pairs): relative RMSE of D_N : s against y")
+    print(f"validation on {report.groups_val} held-out Gauss points ({v['pairs']} "
+          f"{args.kind} pairs): relative RMSE of D_N : s against y")
     print(f"  eq. 9 tangent      {100 * v['eq9']:7.1f} %")
     print(f"  per-point secant   {100 * v['secant']:7.1f} %")
     print(f"  learned matrix     {100 * v['model']:7.1f} %   (trusted on "
