@@ -16,13 +16,14 @@ singular tangent) is retried from the committed state at half the size, up to
 The rest lives by job, its public names importable from here as before: ``loading``,
 ``options``, ``predictor``, ``residual``, ``convergence`` (and the noise-aware rule),
 ``matrices`` and ``secant`` (the Newton matrix, its linear solve), ``acceleration``
-(Anderson), ``records`` (records, checkpoints), ``errors``.
+(Anderson), ``records`` (records, checkpoints), ``stepping`` (the step loop and its cuts),
+``errors``.
 """
 from __future__ import annotations
 
 import time
 from dataclasses import replace
-from typing import Callable, Iterable, Iterator
+from typing import Callable, Iterable
 
 import numpy as np
 
@@ -43,6 +44,7 @@ from .predictor import Predictors
 from .records import Checkpointing, IterationInfo, Outcome, StepRecord, TrialState
 from .residual import Residuals
 from .secant import NewtonMatrix, SecantPairs
+from .stepping import StepLoop
 
 # rate correction: a re-solve of a cheap iterate that misses by more than this many times
 # the cheap round's own residual misses by the rate's error, not by the noise of two solves
@@ -53,7 +55,7 @@ __all__ = ["ElementInversion", "FEMError", "Increment", "IterationInfo", "Linear
            "StepRecord", "axial_loading", "isotropic_part", "load_schedule"]
 
 
-class Solver(NewtonMatrices, Predictors, Residuals, Convergence, Checkpointing):
+class Solver(NewtonMatrices, Predictors, Residuals, Convergence, Checkpointing, StepLoop):
     """Quasi-static FEM driver on one specimen with one constitutive model.
 
     model: anything implementing ``coupled.constitutive.Constitutive`` with
@@ -365,64 +367,3 @@ class Solver(NewtonMatrices, Predictors, Residuals, Convergence, Checkpointing):
         self._confirm_residuals = []
         self.records.append(rec)
         return rec
-
-    # ---- drivers -------------------------------------------------------------------------
-    def solve_step(self, inc: Increment) -> list[StepRecord]:
-        """Apply one increment with automatic step cutting; returns the committed sub-steps."""
-        return list(self.iter_step(inc))
-
-    def iter_step(self, inc: Increment) -> Iterator[StepRecord]:
-        """As :meth:`solve_step`, yielding each sub-step record as soon as it is committed."""
-        o = self.opt
-        step = self.step_count + 1
-        p_target = self.pressure if inc.pressure is None else float(inc.pressure)
-        remaining, size, cuts, substep = 1.0, 1.0, 0, 0
-        seed = None   # stall_cut: the failed attempt's best iterate, for the cut sub-step
-        t0 = time.perf_counter()
-        while remaining > 1e-12:
-            f = min(size, remaining)
-            p_end = self.pressure + (f / remaining) * (p_target - self.pressure)
-            # stall_cut stops a stalled attempt only while a cut is left after it
-            self._may_stop = cuts < o.max_cuts and 0.5 * f >= o.min_step_fraction
-            try:
-                tr = self._attempt(f * inc.top_uz, p_end, step, substep, f, seed)
-            except FEMError as err:
-                self._failed_rounds += self._attempt_rounds
-                seed = getattr(err, "seed", None) if o.stall_cut else None
-                cuts += 1
-                size = 0.5 * f
-                if cuts > o.max_cuts or size < o.min_step_fraction:
-                    last = (f"step {self.records[-1].step}" if self.records else "the initial state")
-                    strain = -self.top_uz / self.height0 + 0.0
-                    err.args = (f"step {step}: {err.args[0]} — gave up after {cuts - 1} cut(s) "
-                                f"(sub-step {f:.4g} of the increment); last committed state "
-                                f"kept ({last}, axial strain {strain:.4%})",)
-                    err.step = step
-                    raise err
-                continue
-            seed = None
-            rec = self._commit(tr, step, substep, f, cuts, t0)
-            t0 = time.perf_counter()
-            remaining -= f
-            substep += 1
-            if remaining <= 1e-12:
-                self.step_count = step
-                rec.completes_step = True
-            yield rec
-
-    def run_loading(self, increments: Iterable[Increment], on_failure: str = "raise",
-                    ) -> Iterator[StepRecord]:
-        """Apply the increments in turn, yielding every committed (sub)step record.
-
-        on_failure: ``"raise"`` re-raises a :class:`FEMError` (every committed sub-step has
-        been yielded before); ``"stop"`` stores it in ``self.failure`` and ends cleanly.
-        """
-        for inc in increments:
-            try:
-                yield from self.iter_step(inc)
-            except FEMError as err:
-                if on_failure == "stop":
-                    self.failure = err
-                    return
-                raise
-
