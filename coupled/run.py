@@ -117,7 +117,7 @@ class Run:
         self.model, self.rve_ids = self._build_material(provide_packing)
         # a model of kind "response" gives the first iterate, one of kind "secant" the
         # Newton matrix of the corrections (surrogate.data.KINDS)
-        first = getattr(predictor, "kind", "secant") == "response"
+        first = predictor is not None and predictor.kind == "response"
         if predictor is not None:
             what = "each step's first iterate" if first else "the Newton matrix"
             log(f"warm start: {what} from {predictor!r} where it is trusted; the DEM "

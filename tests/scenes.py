@@ -11,6 +11,8 @@ from coupled.scene import _toml_value
 
 FIELDS = ("displacement", "eps_q")
 TINY_RVE = {"particles": 60, "void_ratio": 0.62, "seed": 4}
+QUIET = {"vtk": False, "figures": False, "log": False, "checkpoint_every": 0}
+"""[outputs] of a run whose files the test does not read: no VTK, figures, log, checkpoints."""
 
 
 class Raw(str):

@@ -13,38 +13,22 @@ import numpy as np
 import pytest
 import xarray as xr
 
+from scenes import TINY_RVE, scene_toml
+
 EXE = str(Path(sys.executable).with_name("femxdem"))
 
-SMALL = """
-[scene]
-name = "small"
-[specimen]
-size = [0.05, 0.05, 0.1]
-elements = [1, 1, 2]
-[rve]
-particles = 60
-void_ratio = 0.62
-seed = 4
-[loading]
-test = "{test}"
-axial_strain = {strain}
-steps = {steps}
-[parallel]
-backend = "{backend}"
-workers = {workers}
-[outputs]
-fields = ["displacement", "eps_q", "stress", "void_ratio", "mean_rotation"]
-every = 2
-checkpoint_every = 2
-figures = false
-"""
+SMALL_OUTPUTS = {"fields": ["displacement", "eps_q", "stress", "void_ratio", "mean_rotation"],
+                 "every": 2, "checkpoint_every": 2, "figures": False}
 
 
 def scene(tmp_path, name="scene.toml", test="ctc", strain=0.006, steps=3, backend="local",
           workers=2):
     p = tmp_path / name
-    p.write_text(SMALL.format(test=test, strain=strain, steps=steps, backend=backend,
-                              workers=workers))
+    p.write_text(scene_toml("small", specimen={"size": [0.05, 0.05, 0.1], "elements": [1, 1, 2]},
+                            rve=dict(TINY_RVE),
+                            loading={"test": test, "axial_strain": strain, "steps": steps},
+                            parallel={"backend": backend, "workers": workers},
+                            outputs=SMALL_OUTPUTS))
     return p
 
 

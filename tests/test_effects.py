@@ -8,6 +8,7 @@ from dem_probe import contact_functors, engine_names
 from coupled.dem.rve import RVE
 from coupled.run import run_scene
 from coupled.scene import scene_from_text
+from scenes import QUIET, scene_toml
 
 LE = """
 [specimen]
@@ -104,41 +105,23 @@ def test_random_field_draws_packings_per_gauss_point_only_when_named(packing_cac
     a homogeneous element then answers the same at every point."""
     from coupled.run import build_specimen, plan_packings
     from rve_sampling.packing import packing_provider
-    text = """
-[scene]
-seed = {seed}
-[specimen]
-size = [0.05, 0.05, 0.05]
-elements = [1, 1, 1]
-[rve]
-particles = 100
-void_ratio = 0.56
-seed = 1
-realizations = 2
-[loading]
-platens = "smooth"
-axial_strain = 0.004
-steps = 2
-[effects]
-random_field = {rf}
-[parallel]
-backend = "serial"
-[outputs]
-fields = ["stress"]
-track = [0, 1, 2, 3, 4, 5, 6, 7]
-vtk = false
-figures = false
-log = false
-checkpoint_every = 0
-"""
-    uniform = scene_from_text(text.format(seed=1, rf="false"))
-    field = scene_from_text(text.format(seed=1, rf="true"))
+
+    def text(seed, rf):
+        return scene_toml(
+            "random-field", scene={"seed": seed},
+            specimen={"size": [0.05, 0.05, 0.05], "elements": [1, 1, 1]},
+            rve={"particles": 100, "void_ratio": 0.56, "seed": 1, "realizations": 2},
+            loading={"platens": "smooth", "axial_strain": 0.004, "steps": 2},
+            effects={"random_field": rf}, parallel={"backend": "serial"},
+            outputs={"fields": ["stress"], "track": list(range(8)), **QUIET})
+    uniform = scene_from_text(text(1, False))
+    field = scene_from_text(text(1, True))
     req_u, idx_u = plan_packings(uniform, build_specimen(uniform))
     req_f, idx_f = plan_packings(field, build_specimen(field))
     assert [r.seed for r in req_u] == [1] and set(idx_u) == {0}
     assert [r.seed for r in req_f] == [1, 2] and set(idx_f) == {0, 1}
     again = plan_packings(field, build_specimen(field))[1]
-    other = scene_from_text(text.format(seed=5, rf="true"))
+    other = scene_from_text(text(5, True))
     assert np.array_equal(again, idx_f)
     assert not np.array_equal(plan_packings(other, build_specimen(other))[1], idx_f)
     spread = {}

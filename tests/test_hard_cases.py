@@ -6,33 +6,15 @@ import xarray as xr
 
 from coupled.run import run_scene
 from coupled.scene import scene_from_text
+from scenes import QUIET, scene_toml
 
-LOW_STRESS_CTE = """
-[specimen]
-size = [0.05, 0.05, 0.05]
-elements = [1, 1, 1]
-[rve]
-particles = 100
-void_ratio = 0.56
-seed = 3
-[loading]
-test = "cte"
-platens = "smooth"
-confining = 1e4
-axial_strain = 0.02
-steps = 4
-[solver]
-max_cuts = 2
-tangent_floor = 0.05
-[parallel]
-backend = "serial"
-[outputs]
-fields = ["stress", "coordination_number"]
-vtk = false
-figures = false
-log = false
-checkpoint_every = 0
-"""
+LOW_STRESS_CTE = scene_toml(
+    "low-stress-cte", specimen={"size": [0.05, 0.05, 0.05], "elements": [1, 1, 1]},
+    rve={"particles": 100, "void_ratio": 0.56, "seed": 3},
+    loading={"test": "cte", "platens": "smooth", "confining": 1e4, "axial_strain": 0.02,
+             "steps": 4},
+    solver={"max_cuts": 2, "tangent_floor": 0.05}, parallel={"backend": "serial"},
+    outputs={"fields": ["stress", "coordination_number"], **QUIET})
 
 
 def test_extension_at_low_mean_stress_never_gives_nan(packing_cache, tmp_path):

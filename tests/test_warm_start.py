@@ -17,7 +17,7 @@ class SoftestMatrix:
     """A deliberately wrong model, trusted everywhere: 5 % of eq. 9 (the learned matrix's
     floor), 20x too soft where eq. 9 is 3-4x too stiff."""
 
-    path = "softest (test)"
+    path, kind = "softest (test)", "secant"
 
     def matrix(self, stress, tangent, grad_du):
         return 0.05 * tangent, np.ones(len(tangent), bool)

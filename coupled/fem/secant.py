@@ -32,9 +32,12 @@ class NewtonMatrix(Protocol):
     per Gauss point, at an iterate with trial stress (n,3,3), eq. 9 tangent (n,3,3,3,3) and
     increment ∇Δu from the start-of-step state (n,3,3), the matrix D_N (n,3,3,3,3) and where
     to trust it (n,) bool. The solver keeps its own matrix where it is not trusted.
-    ``path``: where it came from (the model file), for the run's records."""
+    ``path``: where it came from (the model file), for the run's records. ``kind``: "secant"
+    (a Newton matrix for the corrections) or "response" (the secant from the committed state:
+    a first iterate, coupled.fem.predictor)."""
 
     path: str | None
+    kind: str
 
     def matrix(self, stress: np.ndarray, tangent: np.ndarray,
                grad_du: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
