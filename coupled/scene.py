@@ -189,7 +189,9 @@ SECTIONS: dict[str, list[Key]] = {
             "below this", lo=0.0, hi=1.0),
         Key("secant", "bool", _SOLVER.secant, "soften every Gauss point's Newton matrix along its last "
             "committed increment and the step's trial pairs (a positive-definite rank-one "
-            "secant correction of eq. 9; the stress never sees it)"),
+            "secant correction of eq. 9; the stress never sees it). Measured on the small "
+            "default scene (one run, mode 'iterate'): PASS at 1.07x the ensemble members' "
+            "cost (docs/results.md)"),
         Key("secant_floor", "float", _SOLVER.secant_floor, "trust a pair only when its secant is at least this "
             "fraction of eq. 9's stiffness along it (softer: the peak, softening or DEM noise; "
             "eq. 9 is kept there)", positive=True, hi=1.0),
@@ -201,7 +203,10 @@ SECTIONS: dict[str, list[Key]] = {
         Key("noise_every", "int", _SOLVER.noise_every, "noise-aware convergence: measure the DEM map's "
             "residual noise σ̂ at a stalled Newton tail, at most once every k steps (2 extra RVE "
             "rounds and a re-solve, restore updates only), and accept stalled tails within "
-            "rtol_force + noise_k·σ̂; 0: off", lo=0, hi=100000),
+            "rtol_force + noise_k·σ̂; 0: off. Off by default: on the small default scene "
+            "the acceptance FAILed the ensemble verdict alone (1.35 x T) and with the secant "
+            "matrix in 1 of 3 runs (1.30 x T), at 0.56-0.66x the members' DEM steps "
+            "(docs/results.md)", lo=0, hi=100000),
         Key("noise_k", "float", _SOLVER.noise_k, "accept a stagnating Newton tail once rf <= rtol_force + "
             "noise_k·σ̂ (and cut a step only above that band)", lo=0.0, hi=10.0),
         Key("noise_cap", "float", _SOLVER.noise_cap, "the band never exceeds (1 + noise_cap)·rtol_force, "
@@ -217,23 +222,30 @@ SECTIONS: dict[str, list[Key]] = {
             "same start-of-step state); when a cheap round converges, or the cheap tail "
             "stalls (solver.stagnation), that (best) iterate is solved once more at the "
             "scene's rate and commits if it converges, else Newton goes on at the scene's "
-            "rate from it: what commits is always a solve at the scene's rate. 1: off",
+            "rate from it: what commits is always a solve at the scene's rate. 1: off. "
+            "Measured at 0.3 on the small default scene (3 runs): PASS, 1.11x the members' "
+            "DEM steps; after the peak no re-solve passed at once (0 of 33, rf median 0.058)",
             positive=True, hi=1.0),
         Key("stall_cut", "bool", _SOLVER.stall_cut, "stop a Newton attempt as soon as its tail "
             "stalls (solver.stagnation rounds without progress, outside the noise band) "
             "instead of after max_iterations, while a cut is left (a step's last attempt "
             "has all its rounds), and start the halved sub-step from that attempt's best "
-            "iterate scaled to it"),
+            "iterate scaled to it. Measured on the small default scene (one run): the "
+            "sub-steps' tails stall at the same floor, cuts cascaded to 1/16 at step 6"),
         Key("two_pass", "bool", _SOLVER.two_pass, "the cheap rounds (at solver.trial_rate) "
             "continue from the previous round's RVE states: each RVE applies only the "
             "correction (DEM steps in proportion to it); the converged (or stalled) iterate "
             "is then solved straight from the start-of-step state at the scene's rate, as "
-            "with trial_rate, and commits if it converges. Needs rve.update = 'restore'"),
+            "with trial_rate, and commits if it converges. Needs rve.update = 'restore'. "
+            "Measured on the 60-particle test scene (one run): 4.25 full-solve equivalents "
+            "per step against 4.24 (no gain; the re-solves gave rf 0.049-0.072)"),
         Key("rate_correction", "int", _SOLVER.rate_correction, "when the straight re-solve "
             "of a cheap iterate does not converge, go back to cheap rounds with every "
             "point's cheap stress offset by (scene-rate stress − cheap stress) at that "
             "iterate, at most this many times an attempt (0: off; the straight phase "
-            "follows). Needs solver.trial_rate < 1 and solver.two_pass = false", lo=0, hi=10),
+            "follows). Needs solver.trial_rate < 1 and solver.two_pass = false. Measured "
+            "with trial_rate 0.3 on the small default scene (3 runs): PASS, 0.84x the "
+            "members' DEM steps (inside their spread, 0.76-1.23)", lo=0, hi=10),
     ],
     "parallel": [
         Key("backend", "str", "local", "where RVEs live: local processes, MPI ranks, or this "
