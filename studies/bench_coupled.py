@@ -40,8 +40,11 @@ Printed per variant (medians over the repeats, their range in brackets): the ver
 of its tolerance; variant 1's runs are members, judged leave-one-out below the table), Newton
 rounds per load step (every RVE round, cheap and failed ones included), full-solve
 equivalents (DEM steps over those of the committed straight solves), DEM steps and their
-ratio to variant 1's median, cut steps, the share of rounds in failed attempts, wall per load
-step. Runs that exist (summary.json) are kept: the study resumes.
+ratio to variant 1's median, cut steps, the share of rounds in failed attempts, the share of
+straight re-solves of cheap iterates within rtol_force at once and their median residual, the
+median distance of the first iterate to the committed increment (with a learned one, the
+non-ML one's beside it and the step after which the model was off), wall per load step. Runs
+that exist (summary.json) are kept: the study resumes.
 """
 from __future__ import annotations
 
