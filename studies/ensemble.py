@@ -552,7 +552,7 @@ CHECKS = {
     # members; a FAIL among them is a false fail of the verdict
     "predictor-tangent": lambda sc: {"solver.predictor": "tangent"
                                      if sc.solver.predictor != "tangent" else "extrapolate"},
-    "rtol_force-29/30": lambda sc: {"solver.rtol_force": sc.solver.rtol_force * 29 / 30},
+    "rtol_force-x29of30": lambda sc: {"solver.rtol_force": sc.solver.rtol_force * 29 / 30},
     "anderson-1": lambda sc: {"solver.anderson": sc.solver.anderson - 1
                               if sc.solver.anderson > 1 else 2},
     "serialized": lambda sc: {"parallel.transport": "serialized"},
