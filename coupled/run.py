@@ -262,17 +262,14 @@ class Run:
         """Per committed (sub)step: the first iterate's distance to the committed increment,
         the non-ML one's where a learned one replaced it, the share of points trusted; and
         the step after which the learned one was off (None: on throughout, or none given)."""
-        from .fem.predictor import LEARNED_STRIKES
-        worse, off = 0, None
-        for r in recs:
-            if r.nonml_distance is not None and r.first_distance > r.nonml_distance:
-                worse += 1
-                if worse == LEARNED_STRIKES:
-                    off = r.step
+        from .fem.predictor import LEARNED_STRIKES, learned_lost
+        lost = learned_lost(recs)
         return {"distance": [r.first_distance for r in recs],
                 "nonml_distance": [r.nonml_distance for r in recs],
                 "learned_trusted": [r.learned_trusted for r in recs],
-                "learned_worse_steps": worse, "learned_off_after_step": off}
+                "learned_worse_steps": len(lost),
+                "learned_off_after_step": (lost[LEARNED_STRIKES - 1]
+                                           if len(lost) >= LEARNED_STRIKES else None)}
 
     def _summary(self, t_solver, t_out, failure):
         wall = time.perf_counter() - self.t_start

@@ -287,12 +287,11 @@ def _first_cell(r) -> str:
     """Median first-iterate distance; with a learned one, the non-ML one's beside it and the
     steps after which the model was off."""
     text = _spread(r["first_distance"], "{:.1f} %", 100.0)
-    if r["nonml_distance"] is not None:
-        off = [x for x in r["learned_off"] if x is not None]
-        text += (f" ({_spread(r['nonml_distance'], '{:.1f} %', 100.0)}; off after step "
-                 f"{', '.join(map(str, off))})" if off else
-                 f" ({_spread(r['nonml_distance'], '{:.1f} %', 100.0)})")
-    return text
+    if r["nonml_distance"] is None:
+        return text
+    off = [str(x) for x in r["learned_off"] if x is not None]
+    after = f"; off after step {', '.join(off)}" if off else ""
+    return f"{text} ({_spread(r['nonml_distance'], '{:.1f} %', 100.0)}{after})"
 
 
 def _ratio(s, ref) -> str:

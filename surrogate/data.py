@@ -138,13 +138,9 @@ def load_pairs(paths, *, min_rel: float = 1e-2, max_rel: float = 1.0, ahead: int
     counts = dict(trials=0, pairs=0, dropped_small=0, dropped_large=0, dropped_pressure=0)
     for path in paths:
         r = S.read_records(path, list(VARIABLES))
-        point = np.array([f"{a}\x00{b}\x00{c}" for a, b, c in
-                          zip(r["run_id"], r["path_id"], r["gauss_point"])], dtype=object)
+        point = _points(r)
         start = [row.tobytes() for row in np.ascontiguousarray(r["stress_before"])]
-        ends = [row.tobytes() for row in np.ascontiguousarray(r["stress"])]
-        committed = np.asarray(r["committed"], bool)
-        # the committed pair that ended in each state: (point, stress after) -> row
-        ended = {(point[k], ends[k]): k for k in np.flatnonzero(committed)}
+        ended = _ended(r, point)
         trials: dict[tuple, list[int]] = {}
         for k in range(len(point)):
             trials.setdefault((point[k], int(r["step"][k]), start[k]), []).append(k)
@@ -177,6 +173,19 @@ def load_pairs(paths, *, min_rel: float = 1e-2, max_rel: float = 1.0, ahead: int
     return blocks.pairs(paths, versions, counts, empty=(
         f"no secant pairs in {', '.join(paths)}: they come from Newton trials of restore "
         f"runs (a coupled rve_log.h5) or datasets sampled with trial fans ({counts})"))
+
+
+def _points(r: dict) -> np.ndarray:
+    """One id per row's Gauss point / strain path: (run_id, path_id, gauss_point)."""
+    return np.array([f"{a}\x00{b}\x00{c}" for a, b, c in
+                     zip(r["run_id"], r["path_id"], r["gauss_point"])], dtype=object)
+
+
+def _ended(r: dict, point: np.ndarray) -> dict:
+    """The committed row that ended in each state: (point, stress after as bytes) -> row."""
+    stress = np.ascontiguousarray(r["stress"])
+    return {(point[k], stress[k].tobytes()): k
+            for k in np.flatnonzero(np.asarray(r["committed"], bool))}
 
 
 def _previous(r: dict, prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -225,10 +234,8 @@ def _response_pairs(paths, versions, min_pressure: float) -> SecantPairs:
         except KeyError:
             raise ValueError(f"{path}: response pairs need the tangent_before column "
                              "(schema >= 1.1)") from None
-        point = np.array([f"{a}\x00{b}\x00{c}" for a, b, c in
-                          zip(r["run_id"], r["path_id"], r["gauss_point"])], dtype=object)
-        ends = {(point[k], r["stress"][k].tobytes()): k
-                for k in np.flatnonzero(np.asarray(r["committed"], bool))}
+        point = _points(r)
+        ended = _ended(r, point)
         p0 = -np.trace(r["stress_before"], axis1=1, axis2=2) / 3.0
         p = -np.trace(r["stress"], axis1=1, axis2=2) / 3.0
         size = _norm(r["grad_du"])
@@ -237,7 +244,7 @@ def _response_pairs(paths, versions, min_pressure: float) -> SecantPairs:
         counts["trials"] += len(point)
         counts["dropped_pressure"] += int((~keep).sum())
         k = np.flatnonzero(keep)
-        prev = np.array([ends.get((point[i], r["stress_before"][i].tobytes()), -1) for i in k],
+        prev = np.array([ended.get((point[i], r["stress_before"][i].tobytes()), -1) for i in k],
                         np.int64)
         prev_s, prev_y = _previous(r, prev)
         blocks.add(point[k], stress=r["stress_before"][k], tangent=r["tangent_before"][k],

@@ -39,6 +39,13 @@ LEARNED_STRIKES = 2
 the non-ML one after which the model is off for the run."""
 
 
+def learned_lost(records) -> list[int]:
+    """The load steps of the committed (sub)steps whose learned first iterate lay farther
+    from the committed increment than the non-ML one would have."""
+    return [r.step for r in records
+            if r.nonml_distance is not None and r.first_distance > r.nonml_distance]
+
+
 class Predictors:
     """The solver's first iterates (whose attributes these methods use)."""
 
@@ -76,9 +83,8 @@ class Predictors:
     @property
     def learned_on(self) -> bool:
         """A learned first iterate is given and has not lost LEARNED_STRIKES steps yet."""
-        return self.first_iterate_model is not None and sum(
-            r.nonml_distance is not None and r.first_distance > r.nonml_distance
-            for r in self.records) < LEARNED_STRIKES
+        return (self.first_iterate_model is not None
+                and len(learned_lost(self.records)) < LEARNED_STRIKES)
 
     def _learned_first(self, du, prescribed, x_load, p_end, R):
         """The step solved with the learned response as the material (the module's doc):
