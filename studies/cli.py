@@ -191,7 +191,8 @@ def _cmd_ensemble(args) -> int:
     overrides.setdefault("outputs.vtk", False)
     _, lines = study(args.scene, args.out, members=args.members, extra=args.extra,
                      overrides=overrides, checks=args.checks, power=args.power,
-                     variants=args.variants, realizations=args.realizations, log=lambda m: print(m, flush=True))
+                     variants=args.variants, realizations=args.realizations, only=args.only,
+                     log=lambda m: print(m, flush=True))
     print("\n".join(lines))
     print(f"ensemble: {Path(args.out) / 'ensemble.json'}")
     return 0
@@ -320,6 +321,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "variants: secant along the iterate, noise-aware, both, rtol_force 0.05, 0.1")
     p.add_argument("--realizations", type=int, default=0,
                    help="also judge K other packing seeds (the physics scatter)")
+    p.add_argument("--only", nargs="+", metavar="NAME", help="of the --checks, --power and "
+                   "--variants runs, only these (e.g. secant-iterate serialized): a costly "
+                   "scene judges a few")
     p.add_argument("--steps", type=int, default=0, help="only the first N load steps")
     p.add_argument("--set", action="append", default=[], metavar="section.key=value")
     p.set_defaults(func=_cmd_ensemble)

@@ -89,7 +89,7 @@ def run_one(scene_path, folder: Path, overrides: dict, log=print, provide=None,
     folder = Path(folder)
     summary = folder / "summary.json"
     scene = load_scene(scene_path, overrides)
-    same = (folder / "scene.toml").exists() and (folder / "scene.toml").read_text() == scene.to_toml()
+    same = _same_scene(folder, scene)
     if same and summary.exists() and json.loads(summary.read_text()).get("completed"):
         log(f"{label or folder.name}: finished, kept")
         return folder
@@ -106,6 +106,21 @@ def run_one(scene_path, folder: Path, overrides: dict, log=print, provide=None,
         log(f"{label or folder.name}: did not complete ({s['failure']}); it is judged on the "
             "steps it has (a member must complete)")
     return folder
+
+
+def _same_scene(folder: Path, scene) -> bool:
+    """The folder's run is of ``scene``: its stored scene, read by today's code (keys added
+    since take their defaults, which keep the old behaviour), validates to the same text."""
+    from coupled.scene import load_scene
+    stored = folder / "scene.toml"
+    if not stored.exists():
+        return False
+    if stored.read_text() == scene.to_toml():
+        return True
+    try:
+        return load_scene(stored).to_toml() == scene.to_toml()
+    except Exception:   # a scene today's code refuses is another scene
+        return False
 
 
 # ------------------------------------------------------------------ quantities of a run
@@ -583,13 +598,22 @@ VARIANTS = {
 
 def study(scene_path, out, members: int = 6, extra: int = 2, overrides: dict | None = None,
           checks: bool = False, power: bool = False, variants: bool = False,
-          realizations: int = 0, log=print) -> tuple[Ensemble, list[str]]:
+          realizations: int = 0, only: list[str] | None = None,
+          log=print) -> tuple[Ensemble, list[str]]:
     """Members, kept-out members and the chosen candidates of a scene, run (resumably) into
-    ``out``; the ensemble measured from the members; every candidate judged. Returns the
-    ensemble and the report's markdown lines (also ``out/ensemble.md``)."""
+    ``out``; the ensemble measured from the members; every candidate judged (``only``: of
+    the chosen tables' runs, these names). Returns the ensemble and the report's markdown
+    lines (also ``out/ensemble.md``)."""
+    from coupled.errors import UserError
     from coupled.scene import load_scene
     if members < MIN_MEMBERS:
         raise ValueError(f"--members must be at least {MIN_MEMBERS}, got {members}")
+    chosen_tables = [t for on, t in ((power, POWER), (checks, CHECKS), (variants, VARIANTS)) if on]
+    known = [n for t in chosen_tables for n in t]
+    unknown = sorted(set(only or ()) - set(known))
+    if unknown:
+        raise UserError(f"--only: {', '.join(unknown)} is not a run of the chosen tables",
+                        f"allowed: {', '.join(known) or 'none (choose --checks, --power or --variants)'}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     overrides = dict(overrides or {})
@@ -605,6 +629,8 @@ def study(scene_path, out, members: int = 6, extra: int = 2, overrides: dict | N
     for chosen, table, what in ((power, POWER, "power"), (checks, CHECKS, "check"),
                                 (variants, VARIANTS, "variant")):
         for name, change in (table.items() if chosen else ()):
+            if only and name not in only:
+                continue
             f = run_one(scene_path, out / what / name, {**ref, **change(base)}, log=log,
                         label=f"{what} {name}")
             candidates.append((f"{name} ({what})", f))

@@ -185,3 +185,57 @@ def test_the_members_logs_give_the_first_iterate_and_selective_resolve_studies(r
         assert share["point_rounds"] > 0 and 0 <= share["share_below_noise"] <= 1
     s = summary(runs)
     assert s["attempts"] == committed and s["closest_failed_distance"][50] > 0
+
+
+def test_a_finished_run_of_older_code_is_the_same_scene(tmp_path):
+    """A run folder whose scene.toml lacks keys added since (they take their defaults) is
+    the same scene, for keeping a finished run and for resuming one; a changed value is not."""
+    from coupled.run_folder import scene_differences
+    (tmp_path / "le.toml").write_text(LE)
+    sc = load_scene(tmp_path / "le.toml")
+    text = sc.to_toml()
+    older = "\n".join(line for line in text.splitlines() if not line.startswith("trial_rate"))
+    assert older != text
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "scene.toml").write_text(older + "\n")
+    assert E._same_scene(run, sc)
+    assert scene_differences(older, text) == []
+    other = load_scene(tmp_path / "le.toml", {"solver.rtol_force": 1e-6})
+    assert not E._same_scene(run, other)
+    assert scene_differences(older, other.to_toml())
+
+
+@pytest.mark.slow
+def test_accuracy_vs_time_judges_knobs_by_the_ensemble(real):
+    """studies.accuracy_vs_time on a real ensemble: a looser tolerance (numerical, the same
+    packing) and another packing (realization) are run into the ensemble's folder, judged,
+    costed against the members, drawn; a second sweep keeps the finished runs."""
+    from studies import accuracy_vs_time as A
+    d, _ = real
+    todo = [A.Knob("knob/rtol_force-0.2", "numerical", lambda sc: {"solver.rtol_force": 0.2}),
+            A.Knob("realization/seed+1", "realization", A._seed(1))]
+    said = []
+    rows, members = A.sweep(d / "ens", todo=todo, log=said.append)
+    assert [r["kind"] for r in rows] == ["numerical", "realization"]
+    loose, other = rows
+    assert loose["label"] == "solver.rtol_force = 0.2" and other["seed"] == 4
+    assert loose["particle_steps_ratio"] < members["high"] and loose["distance"] > 0
+    assert members["max"] <= 1.0 and members["low"] <= 1.0 <= members["high"]
+    md = A.write(rows, members, d / "ens", None, "test")
+    assert (d / "ens" / "accuracy_vs_time.png").stat().st_size > 10_000
+    assert "solver.rtol_force = 0.2" in md and "| 100 | 2 |" in md
+    said.clear()
+    A.sweep(d / "ens", todo=todo, log=said.append)
+    assert sum("finished, kept" in m for m in said) == 2, said
+
+
+def test_only_names_a_run_of_the_chosen_tables(tmp_path):
+    """--only with a name no chosen table has is refused before any run, naming the allowed."""
+    from conftest import femx
+    (tmp_path / "le.toml").write_text(LE)
+    r = femx("ensemble", tmp_path / "le.toml", "--members", "4", "--variants", "--only",
+             "secant", "--out", tmp_path / "ens", ok=False)
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert "--only: secant" in r.stderr and "secant-iterate" in r.stderr, r.stderr
+    assert not (tmp_path / "ens" / "member-00").exists()
