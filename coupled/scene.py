@@ -159,9 +159,12 @@ SECTIONS: dict[str, list[Key]] = {
     "solver": [
         Key("rtol_force", "float", _SOLVER.rtol_force, "force residual / reaction for convergence (the DEM "
             "stress of a few-hundred-particle RVE is rough at ~1%: tighter stalls). Chosen by "
-            "the ensemble verdict on the small default scene (docs/results.md): 0.05 and 0.1 "
+            "the ensemble verdict (docs/results.md): on the small default scene 0.05 and 0.1 "
             "cost 0.66x and 0.24x the DEM steps but FAIL it (the pre-peak curve 1.12x and "
-            "2.25x its tolerance too high)", positive=True),
+            "2.25x its tolerance too high), on plane strain the peak 10 % and 47 % too high; "
+            "0.01 costs 2.4x and FAILs on the default scene at 1.04x T (its ε_q field; the peak "
+            "3.5 % lower): the reference's own tolerance error is at the ensemble's tolerance",
+            positive=True),
         Key("rtol_disp", "float", _SOLVER.rtol_disp, "the authors' ||δu||/||Δu|| criterion", positive=True),
         Key("criterion", "str", _SOLVER.criterion, "which criterion decides",
             choices=("force", "disp", "both", "either")),
@@ -191,7 +194,7 @@ SECTIONS: dict[str, list[Key]] = {
             "committed increment and the step's trial pairs (a positive-definite rank-one "
             "secant correction of eq. 9; the stress never sees it). Measured on the small "
             "default scene (one run, mode 'iterate'): PASS at 1.07x the ensemble members' "
-            "cost (docs/results.md)"),
+            "cost, FAIL on plane strain (pre-peak ε_v 2.9x T) at 0.85x (docs/results.md)"),
         Key("secant_floor", "float", _SOLVER.secant_floor, "trust a pair only when its secant is at least this "
             "fraction of eq. 9's stiffness along it (softer: the peak, softening or DEM noise; "
             "eq. 9 is kept there)", positive=True, hi=1.0),
@@ -205,8 +208,9 @@ SECTIONS: dict[str, list[Key]] = {
             "rounds and a re-solve, restore updates only), and accept stalled tails within "
             "rtol_force + noise_k·σ̂; 0: off. Off by default: on the small default scene "
             "the acceptance FAILed the ensemble verdict alone (1.35 x T) and with the secant "
-            "matrix in 1 of 3 runs (1.30 x T), at 0.56-0.66x the members' DEM steps "
-            "(docs/results.md)", lo=0, hi=100000),
+            "matrix in 1 of 3 runs (1.30 x T), at 0.56-0.66x the members' DEM steps; on "
+            "plane strain it passed at 1.00x, saving nothing (docs/results.md)",
+            lo=0, hi=100000),
         Key("noise_k", "float", _SOLVER.noise_k, "accept a stagnating Newton tail once rf <= rtol_force + "
             "noise_k·σ̂ (and cut a step only above that band)", lo=0.0, hi=10.0),
         Key("noise_cap", "float", _SOLVER.noise_cap, "the band never exceeds (1 + noise_cap)·rtol_force, "
@@ -245,7 +249,8 @@ SECTIONS: dict[str, list[Key]] = {
             "iterate, at most this many times an attempt (0: off; the straight phase "
             "follows). Needs solver.trial_rate < 1 and solver.two_pass = false. Measured "
             "with trial_rate 0.3 on the small default scene (3 runs): PASS, 0.84x the "
-            "members' DEM steps (inside their spread, 0.76-1.23)", lo=0, hi=10),
+            "members' DEM steps (inside their spread, 0.76-1.23); on plane strain FAIL "
+            "(pre-peak σ_a 1.79x T) at 0.83x", lo=0, hi=10),
     ],
     "parallel": [
         Key("backend", "str", "local", "where RVEs live: local processes, MPI ranks, or this "

@@ -63,6 +63,7 @@ def knobs(full: bool = False) -> list[Knob]:
     own = [Knob(f"variant/{n}", "numerical", c) for n, c in E.VARIANTS.items()]
     own += [Knob(f"check/{n}", "numerical", c) for n, c in E.CHECKS.items()]
     own += [Knob("power/incremental", "numerical", E.POWER["incremental"]),
+            Knob("knob/rtol_force-0.02", "numerical", lambda sc: {"solver.rtol_force": 0.02}),
             Knob("knob/rtol_force-0.01", "numerical", lambda sc: {"solver.rtol_force": 0.01}),
             Knob("knob/steps_per_strain-1e5", "numerical",
                  lambda sc: {"rve.steps_per_strain": 1e5})]

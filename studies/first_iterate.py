@@ -11,6 +11,9 @@ failed ones came to H* is the precision a first iterate would need to do better:
     distance_k = |H_k - H*| / |H*|   (Frobenius norm over all Gauss points' ∇Δu)
 
     python -m studies.first_iterate RUN [RUN ...]
+
+Given three or more runs of one scene (an ensemble's members), it also prints how far apart
+their committed increments lie per load step (:func:`committed_spread`).
 """
 from __future__ import annotations
 
@@ -81,6 +84,39 @@ def summary(runs) -> dict:
             "rounds_after_within": {x: q(v) for x, v in after.items()}}
 
 
+def committed_increments(folder) -> dict[int, np.ndarray]:
+    """Per load step, every Gauss point's committed ∇Δu (a cut step's sub-steps summed:
+    small increments add), points in index order."""
+    from data_schema import read_records
+    rec = read_records(Path(folder) / "rve_log.h5", ["step", "gauss_point", "grad_du",
+                                                     "committed"])
+    c = rec["committed"].astype(bool)
+    steps, gp, h = rec["step"][c], rec["gauss_point"][c], rec["grad_du"][c]
+    out = {}
+    for s in np.unique(steps):
+        at = steps == s
+        points = np.unique(gp[at])
+        out[int(s)] = np.array([h[at & (gp == g)].sum(axis=0) for g in points])
+    return out
+
+
+def committed_spread(runs) -> list[dict]:
+    """How far apart equally valid runs (an ensemble's members) commit a load step: per step,
+    each run's committed increment against the mean of the others', |H_k − H̄_(−k)| / |H̄|
+    (quantiles 10 / 50 / 90 % over the runs). A first iterate cannot be asked to land closer
+    to one run's committed increment than the runs' own increments lie apart."""
+    inc = [committed_increments(r) for r in runs]
+    common = sorted(set.intersection(*(set(i) for i in inc)))
+    out = []
+    for s in common:
+        h = np.array([i[s] for i in inc])
+        mean = h.mean(axis=0)
+        d = [float(np.linalg.norm(h[k] - np.delete(h, k, axis=0).mean(axis=0))
+                   / np.linalg.norm(mean)) for k in range(len(h))]
+        out.append({"step": s + 1, **{p: float(np.quantile(d, p / 100)) for p in (10, 50, 90)}})
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("runs", nargs="+", help="restore-scheme run folders (rve_log.h5, "
@@ -100,6 +136,12 @@ def main(argv=None) -> int:
     for x, v in s["rounds_after_within"].items():
         print(f"  rounds still needed once an iterate was within {100 * x:.0f} %:    "
               + " / ".join(f"{r:.0f}" for r in v.values()))
+    if len(a.runs) > 2:
+        print("the runs' committed increments, each against the others' mean, per load step "
+              "(quantiles 10 / 50 / 90 %):")
+        for row in committed_spread(a.runs):
+            print(f"  step {row['step']:3d}: " + " / ".join(f"{100 * row[p]:.2g} %"
+                                                         for p in (10, 50, 90)))
     return 0
 
 

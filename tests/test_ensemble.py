@@ -185,6 +185,10 @@ def test_the_members_logs_give_the_first_iterate_and_selective_resolve_studies(r
         assert share["point_rounds"] > 0 and 0 <= share["share_below_noise"] <= 1
     s = summary(runs)
     assert s["attempts"] == committed and s["closest_failed_distance"][50] > 0
+    from studies.first_iterate import committed_spread
+    spread = committed_spread(runs)
+    assert [r["step"] for r in spread] == list(range(1, 11))
+    assert all(0 < r[10] <= r[50] <= r[90] for r in spread[1:])   # step 1 may not differ
 
 
 def test_a_finished_run_of_older_code_is_the_same_scene(tmp_path):
