@@ -192,6 +192,7 @@ def _cmd_ensemble(args) -> int:
     _, lines = study(args.scene, args.out, members=args.members, extra=args.extra,
                      overrides=overrides, checks=args.checks, power=args.power,
                      variants=args.variants, realizations=args.realizations, only=args.only,
+                     **({"perturbation": args.perturbation} if args.perturbation else {}),
                      log=lambda m: print(m, flush=True))
     print("\n".join(lines))
     print(f"ensemble: {Path(args.out) / 'ensemble.json'}")
@@ -324,6 +325,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--only", nargs="+", metavar="NAME", help="of the --checks, --power and "
                    "--variants runs, only these (e.g. secant-iterate serialized): a costly "
                    "scene judges a few")
+    p.add_argument("--perturbation", type=float, default=None, metavar="SIZE",
+                   help="the members' relative first-iterate perturbation (default "
+                   "studies.ensemble.PERTURBATION)")
     p.add_argument("--steps", type=int, default=0, help="only the first N load steps")
     p.add_argument("--set", action="append", default=[], metavar="section.key=value")
     p.set_defaults(func=_cmd_ensemble)

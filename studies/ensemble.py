@@ -52,13 +52,13 @@ class DegenerateEnsemble(ValueError):
 
 
 # ------------------------------------------------------------------------------ members
-def member_overrides(scene, k: int) -> dict:
+def member_overrides(scene, k: int, size: float = PERTURBATION) -> dict:
     """What member k changes: the reference scheme, and for k ≥ 1 every step's first Newton
-    iterate perturbed by a relative 1e-3·ξ per free DOF, seeded by k (member 0 is the scene
-    itself)."""
+    iterate perturbed by a relative ``size``·ξ per free DOF, seeded by k (member 0 is the
+    scene itself)."""
     change = {"rve.update": "restore", "solver.perturbation": 0.0, "solver.perturbation_seed": 0}
     if k:
-        change.update({"solver.perturbation": PERTURBATION, "solver.perturbation_seed": int(k)})
+        change.update({"solver.perturbation": float(size), "solver.perturbation_seed": int(k)})
     return change
 
 
@@ -67,13 +67,13 @@ def member_name(k: int) -> str:
 
 
 def run_members(scene_path, out, ks, overrides: dict | None = None, log=print, provide=None,
-                prefix: str = "") -> dict[str, Path]:
+                prefix: str = "", size: float = PERTURBATION) -> dict[str, Path]:
     """Run members ``ks`` of the scene into ``out/member-KK`` (a finished one is kept, an
     interrupted one resumed from its checkpoint); {name: folder}."""
     from coupled.scene import load_scene
     base = load_scene(scene_path, overrides or {})
     return {member_name(k): run_one(scene_path, out / member_name(k),
-                                    {**(overrides or {}), **member_overrides(base, k)},
+                                    {**(overrides or {}), **member_overrides(base, k, size)},
                                     log=log, provide=provide, label=prefix + member_name(k))
             for k in ks}
 
@@ -309,8 +309,8 @@ def tolerances(runs: list[RunQuantities], refuse_degenerate: bool = True,
         out[q.name] = Tolerance(q.name, sigma, c * sigma * math.sqrt(1 + 1 / k), d)
     if flat and refuse_degenerate:
         raise DegenerateEnsemble(
-            f"the {k} members did not diverge ({'; '.join(flat)}): a perturbation of "
-            f"{PERTURBATION:g} found no path scatter to measure a tolerance from — a zero band "
+            f"the {k} members did not diverge ({'; '.join(flat)}): their perturbation "
+            f"found no path scatter to measure a tolerance from — a zero band "
             "would fail every other run; run more steps (past the peak) or use another scene")
     return out
 
@@ -333,9 +333,11 @@ class Ensemble:
     divergence: list              # per load step: spread of σ_a (std / peak, %)
     costs: dict                   # name -> run_cost
     overrides: dict = field(default_factory=dict)
+    perturbation: float = PERTURBATION   # the members' first-iterate perturbation
 
     @classmethod
-    def measure(cls, scene, members: dict, overrides=None) -> "Ensemble":
+    def measure(cls, scene, members: dict, overrides=None,
+                perturbation: float = PERTURBATION) -> "Ensemble":
         costs = {n: run_cost(f) for n, f in members.items()}
         stopped = [n for n, c in costs.items() if not c["completed"]]
         if stopped:
@@ -346,7 +348,7 @@ class Ensemble:
         tol = tolerances(runs)
         return cls(str(scene), {n: str(f) for n, f in members.items()},
                    {n: asdict(t) for n, t in tol.items()}, divergence(runs), costs,
-                   dict(overrides or {}))
+                   dict(overrides or {}), float(perturbation))
 
     @cached_property
     def _runs(self) -> list[RunQuantities]:
@@ -599,7 +601,7 @@ VARIANTS = {
 def study(scene_path, out, members: int = 6, extra: int = 2, overrides: dict | None = None,
           checks: bool = False, power: bool = False, variants: bool = False,
           realizations: int = 0, only: list[str] | None = None,
-          log=print) -> tuple[Ensemble, list[str]]:
+          perturbation: float = PERTURBATION, log=print) -> tuple[Ensemble, list[str]]:
     """Members, kept-out members and the chosen candidates of a scene, run (resumably) into
     ``out``; the ensemble measured from the members; every candidate judged (``only``: of
     the chosen tables' runs, these names). Returns the ensemble and the report's markdown
@@ -618,12 +620,12 @@ def study(scene_path, out, members: int = 6, extra: int = 2, overrides: dict | N
     out.mkdir(parents=True, exist_ok=True)
     overrides = dict(overrides or {})
     base = load_scene(scene_path, overrides)
-    ran = run_members(scene_path, out, range(members), overrides, log=log)
-    ens = Ensemble.measure(scene_path, ran, overrides)
+    ran = run_members(scene_path, out, range(members), overrides, log=log, size=perturbation)
+    ens = Ensemble.measure(scene_path, ran, overrides, perturbation)
     ens.save(out)
     judged = [(f"{n} (left out)", v) for n, v in leave_one_out(ens)]
     kept_out = run_members(scene_path, out / "kept_out", range(members, members + extra),
-                           overrides, log=log, prefix="kept-out ")
+                           overrides, log=log, prefix="kept-out ", size=perturbation)
     candidates = [(f"{n} (kept out)", f) for n, f in kept_out.items()]
     ref = {**overrides, "rve.update": "restore"}
     for chosen, table, what in ((power, POWER, "power"), (checks, CHECKS, "check"),
@@ -652,7 +654,7 @@ def report_lines(ens: Ensemble, judged: list[tuple[str, Verdict]]) -> list[str]:
     lines = [f"# Ensemble of {ens.scene}" + (f" ({', '.join(f'{k}={v}' for k, v in ens.overrides.items())})"
                                             if ens.overrides else ""),
              "", f"{len(ens.members)} members: member 0 the scene, member k every step's first "
-             f"Newton iterate × (1 + {PERTURBATION:g}·ξ) per free DOF, ξ seeded by k",
+             f"Newton iterate × (1 + {ens.perturbation:g}·ξ) per free DOF, ξ seeded by k",
              "", divergence_line(ens), "", *tolerance_table(ens), "", *cost_lines(ens), "",
              *verdict_table(judged), "",
              f"false fails: {len(fails)} of {len(exchangeable)} runs that should pass"
