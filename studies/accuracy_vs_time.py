@@ -101,7 +101,9 @@ def measure(folder: Path, ens: E.Ensemble, particles_ref: int) -> dict:
                 particle_steps=cost["dem_steps"] * sc.rve.particles,
                 particle_steps_ratio=cost["dem_steps"] * sc.rve.particles / members_ps,
                 seconds_ratio=cost["worker_seconds"] / dem_s, seconds=cost["worker_seconds"],
-                equivalents=cost["solve_equivalents"], completed=cost["completed"],
+                # an incremental run commits corrections, not straight solves: no equivalents
+                equivalents=cost["solve_equivalents"] if sc.rve.update == "restore" else None,
+                completed=cost["completed"],
                 peak_kpa=float(np.max(q.sigma_a)) / 1e3,
                 post_mean_kpa=_post_mean(q, ens) / 1e3)
 
@@ -254,6 +256,9 @@ def write(rows: list[dict], members: dict, ens_dir: Path, doc: Path | None, cmd:
         "steps × particles per RVE; the machine-independent one) and DEM worker seconds (the "
         "machine is shared: read them as indicative).", "",
         f"![Pareto plot](figures/accuracy_vs_time_pareto.png)", "",
+        "Each row is one run: one draw of the path's chaos, so a PASS or a FAIL within "
+        "about one T of the bound is a finding to repeat (docs/results.md has repeats of the "
+        "cheap candidates), not a setting to adopt.", "",
         f"Members (each left out, judged by the others): distance median {members['median']:.2f}, "
         f"max {members['max']:.2f} × T; their DEM steps range {members['low']:.2f}–"
         f"{members['high']:.2f}× their median.", "",

@@ -372,6 +372,7 @@ class Ensemble:
         d = json.loads(p.read_text())
         # members live in the ensemble's folder: found there by name, wherever it moved
         d["members"] = {n: str(Path(folder) / Path(f).name) for n, f in d["members"].items()}
+        d.setdefault("perturbation", 1e-3)   # the only size before it was stored
         if any("solve_equivalents" not in c for c in d["costs"].values()):
             # saved before the log-based equivalents: costs read again from the members
             d["costs"] = {n: run_cost(f) for n, f in d["members"].items()}

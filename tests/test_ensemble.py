@@ -88,6 +88,8 @@ def test_members_are_the_scene_and_seeded_perturbations():
     assert a["solver.perturbation"] == b["solver.perturbation"] == E.PERTURBATION
     assert a["solver.perturbation_seed"] != b["solver.perturbation_seed"]
     assert a["rve.update"] == "restore"
+    assert E.member_overrides(None, 3, 0.1)["solver.perturbation"] == 0.1
+    assert E.member_overrides(None, 0, 0.1)["solver.perturbation"] == 0.0   # the scene itself
 
 
 def test_the_perturbation_changes_the_first_iterate_only(tmp_path):
