@@ -206,7 +206,7 @@ def pareto_figure(rows: list[dict], members: dict, path: Path) -> None:
     ax.set_xlabel("DEM particle-steps, / the members' median")
     ax.set_ylabel("worst quantity's distance to the ensemble (× its tolerance T)")
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=7, loc="upper right")
+    ax.legend(fontsize=7, loc="lower left")   # cheap and close: where no run lands
     save(fig, path)
 
 
