@@ -161,11 +161,11 @@ def stored_scene(path: Path) -> str | None:
 def scene_differences(stored: str, now: str) -> list[str]:
     """``[section].key: old in the run, new now`` for every key that differs (beyond
     RESUME_MAY_DIFFER)."""
-    return table_differences(tomllib.loads(_read_today(stored)), tomllib.loads(now),
+    return table_differences(tomllib.loads(read_today(stored)), tomllib.loads(now),
                              RESUME_MAY_DIFFER)
 
 
-def _read_today(text: str) -> str:
+def read_today(text: str) -> str:
     """A stored scene as today's code validates it: keys added since the run started take
     their defaults (which keep the old behaviour), so they do not count as differences."""
     from coupled.scene import scene_from_text

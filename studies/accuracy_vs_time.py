@@ -88,13 +88,12 @@ def label(change: dict) -> str:
 def measure(folder: Path, ens: E.Ensemble, particles_ref: int) -> dict:
     """The verdict on a run and its cost as ratios to the members' median."""
     from coupled.scene import load_scene
-    v = E.judge(folder, ens)
-    cost = E.run_cost(folder)
-    sc = load_scene(folder / "scene.toml")
-    med = ens.cost_summary()
-    members_ps = med["dem_steps"]["median"] * particles_ref
-    dem_s = np.median([c["worker_seconds"] for c in ens.costs.values()])
     q = E.read_quantities(folder)
+    v = E.judge(folder, ens, q)
+    cost = E.run_cost(folder, q)
+    sc = load_scene(folder / "scene.toml")
+    members_ps = ens.cost_summary()["dem_steps"]["median"] * particles_ref
+    dem_s = np.median([c["worker_seconds"] for c in ens.costs.values()])
     return dict(passed=v.passed, worst=E.BY_NAME[v.worst].label, distance=v.distance,
                 distances={r["name"]: r["distance"] for r in v.rows},
                 particles=sc.rve.particles, seed=sc.rve.seed,

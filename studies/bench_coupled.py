@@ -151,7 +151,8 @@ def main(argv=None):
             folder = (Path(ens.members[member_name(r)]) if k == 1
                       else out / slug(name) / member_name(r))
             if k != 1:   # kept when finished, resumed when interrupted
-                run_one(a.scene, folder, {**common, **over, **member_overrides(base, r, ens.perturbation)},
+                run_one(a.scene, folder,
+                        {**common, **over, **member_overrides(base, r, ens.perturbation)},
                         log=lambda m: print(m, flush=True), provide=provide,
                         label=f"{k}. {name}, repeat {r}",
                         predictor=model if k > len(VARIANTS) else None)

@@ -182,7 +182,7 @@ def _cmd_band(args) -> int:
 
 def _cmd_ensemble(args) -> int:
     from coupled.scene import load_scene
-    from .ensemble import study
+    from .ensemble import PERTURBATION, study
     overrides = parse_overrides(args.set)
     if args.steps:
         overrides.update(first_steps(load_scene(args.scene, overrides), args.steps))
@@ -192,7 +192,7 @@ def _cmd_ensemble(args) -> int:
     _, lines = study(args.scene, args.out, members=args.members, extra=args.extra,
                      overrides=overrides, checks=args.checks, power=args.power,
                      variants=args.variants, realizations=args.realizations, only=args.only,
-                     **({"perturbation": args.perturbation} if args.perturbation else {}),
+                     perturbation=args.perturbation or PERTURBATION,
                      log=lambda m: print(m, flush=True))
     print("\n".join(lines))
     print(f"ensemble: {Path(args.out) / 'ensemble.json'}")

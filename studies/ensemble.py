@@ -110,17 +110,10 @@ def run_one(scene_path, folder: Path, overrides: dict, log=print, provide=None,
 
 def _same_scene(folder: Path, scene) -> bool:
     """The folder's run is of ``scene``: its stored scene, read by today's code (keys added
-    since take their defaults, which keep the old behaviour), validates to the same text."""
-    from coupled.scene import load_scene
+    since take their defaults, which keep the old behaviour), is the same text."""
+    from coupled.run_folder import read_today
     stored = folder / "scene.toml"
-    if not stored.exists():
-        return False
-    if stored.read_text() == scene.to_toml():
-        return True
-    try:
-        return load_scene(stored).to_toml() == scene.to_toml()
-    except Exception:   # a scene today's code refuses is another scene
-        return False
+    return stored.exists() and read_today(stored.read_text()) == scene.to_toml()
 
 
 # ------------------------------------------------------------------ quantities of a run
@@ -483,11 +476,12 @@ def _distance(deviation: float, bound: float) -> float:
     return 0.0 if deviation == 0 else math.inf
 
 
-def judge(candidate, ens: Ensemble) -> Verdict:
+def judge(candidate, ens: Ensemble, quantities: RunQuantities | None = None) -> Verdict:
     """The candidate run folder against the ensemble: PASS when every quantity is within
-    its tolerance; the cost as ratios to the members' median."""
+    its tolerance; the cost as ratios to the members' median. ``quantities``: the
+    candidate's, if read already."""
     tol = {n: Tolerance(**t) for n, t in ens.tolerance.items()}
-    cand = read_quantities(candidate)
+    cand = quantities or read_quantities(candidate)
     rows = judge_quantities(cand, ens.runs(), tol)
     missing = sorted(set(tol) - {r["name"] for r in rows})
     if missing and rows[0]["name"] != COMPLETED.name:
