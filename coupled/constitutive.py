@@ -17,8 +17,7 @@ Semantics (one load step, Guo & Zhao 2016 section 2, Fig. 1):
 the run loop never probes its material: ``plan_diagnostics``, ``save_states`` /
 ``reload_states`` (restart checkpoints), ``stats`` and ``close``; and two a solver may use:
 ``cheap_trial`` (a cheaper trial that only guides Newton: the DEM at a fraction of its
-steps per unit strain, or continuing from the previous trial's state; a state that commits
-is always a ``trial``) and
+steps per unit strain; a state that commits is always a ``trial``) and
 ``straight_dem_steps`` (what one straight solve of given increments costs, the unit of the
 run's cost in full-solve equivalents).
 """
@@ -131,13 +130,11 @@ class Material:
         """Microstructure of the committed state by name, (n, ...) arrays (none here)."""
         return {}
 
-    def cheap_trial(self, grad_du: np.ndarray, rate: float = 1.0,
-                    incremental: bool = False) -> Response:
+    def cheap_trial(self, grad_du: np.ndarray, rate: float = 1.0) -> Response:
         """A cheaper trial, only to guide Newton (what commits is a :meth:`trial`): at
         ``rate`` (0 < rate <= 1) times the material's own loading rate (an RVE: rate ×
-        rve.steps_per_strain DEM steps per unit strain) and, if ``incremental``, continuing
-        from the previous trial's state by the correction to ``grad_du`` (an RVE: DEM steps
-        in proportion to the correction). Materials without either answer :meth:`trial`."""
+        rve.steps_per_strain DEM steps per unit strain, from the same start-of-step state).
+        Materials without a rate answer :meth:`trial`."""
         return self.trial(grad_du)
 
     def straight_dem_steps(self, grad_du: np.ndarray) -> int:

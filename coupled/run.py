@@ -305,7 +305,6 @@ class Run:
                                                for v in steps.values()],
             "cheap_rounds": sum(r.cheap_rounds for r in recs),
             "confirm_residuals": [[float(f) for f in r.confirm_residuals] for r in recs],
-            "stall_stops": self.solver.stall_stops,
             "restores": st.restores,
             "first_iterate": self._first_iterate_summary(recs),
             "predictor": None if self.solver.newton_matrix is None else {
@@ -373,8 +372,7 @@ def solver_options(scene: Scene) -> SolverOptions:
                          anderson_restart=sv.anderson_restart, noise_seed=scene.scene.seed,
                          perturbation=sv.perturbation,
                          perturbation_seed=sv.perturbation_seed,
-                         trial_rate=sv.trial_rate, stall_cut=sv.stall_cut,
-                         two_pass=sv.two_pass, rate_correction=sv.rate_correction)
+                         trial_rate=sv.trial_rate, rate_correction=sv.rate_correction)
 
 
 def rve_options(scene: Scene) -> RVEOptions:

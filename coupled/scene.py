@@ -14,7 +14,7 @@ import re
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from .dem.rve import DIAGNOSTICS
 from .fem.newton import SolverOptions, load_schedule
@@ -230,27 +230,14 @@ SECTIONS: dict[str, list[Key]] = {
             "Measured at 0.3 on the small default scene (3 runs): PASS, 1.11x the members' "
             "DEM steps; after the peak no re-solve passed at once (0 of 33, rf median 0.058)",
             positive=True, hi=1.0),
-        Key("stall_cut", "bool", _SOLVER.stall_cut, "stop a Newton attempt as soon as its tail "
-            "stalls (solver.stagnation rounds without progress, outside the noise band) "
-            "instead of after max_iterations, while a cut is left (a step's last attempt "
-            "has all its rounds), and start the halved sub-step from that attempt's best "
-            "iterate scaled to it. Measured on the small default scene (one run): the "
-            "sub-steps' tails stall at the same floor, cuts cascaded to 1/16 at step 6"),
-        Key("two_pass", "bool", _SOLVER.two_pass, "the cheap rounds (at solver.trial_rate) "
-            "continue from the previous round's RVE states: each RVE applies only the "
-            "correction (DEM steps in proportion to it); the converged (or stalled) iterate "
-            "is then solved straight from the start-of-step state at the scene's rate, as "
-            "with trial_rate, and commits if it converges. Needs rve.update = 'restore'. "
-            "Measured on the 60-particle test scene (one run): 4.25 full-solve equivalents "
-            "per step against 4.24 (no gain; the re-solves gave rf 0.049-0.072)"),
         Key("rate_correction", "int", _SOLVER.rate_correction, "when the straight re-solve "
             "of a cheap iterate does not converge, go back to cheap rounds with every "
             "point's cheap stress offset by (scene-rate stress − cheap stress) at that "
             "iterate, at most this many times an attempt (0: off; the straight phase "
-            "follows). Needs solver.trial_rate < 1 and solver.two_pass = false. Measured "
-            "with trial_rate 0.3 on the small default scene (3 runs): PASS, 0.84x the "
-            "members' DEM steps (inside their spread, 0.76-1.23); on plane strain FAIL "
-            "(pre-peak σ_a 1.79x T) at 0.83x", lo=0, hi=10),
+            "follows). Needs solver.trial_rate < 1. Measured with trial_rate 0.3 on the "
+            "small default scene (3 runs): PASS, 0.84x the members' DEM steps (inside their "
+            "spread, 0.76-1.23); on plane strain FAIL (pre-peak σ_a 1.79x T) at 0.83x",
+            lo=0, hi=10),
     ],
     "parallel": [
         Key("backend", "str", "local", "where RVEs live: local processes, MPI ranks, or this "
@@ -285,6 +272,53 @@ SECTIONS: dict[str, list[Key]] = {
             "(only with rolling_resistance > 0)", positive=True),
     ],
 }
+
+
+class Retired(NamedTuple):
+    """A scene key that was measured and deleted. A document may still give it at
+    ``value``, its old default (what every run did without it: stored scenes of old runs
+    have it), and it is dropped; any other value is refused, saying ``why`` (the
+    measurement, one line) and what is ``left`` for the same purpose."""
+
+    value: Any
+    why: str
+    left: str
+
+
+RETIRED: dict[tuple[str, str], Retired] = {
+    ("solver", "stall_cut"): Retired(
+        False, "stopping a Newton attempt at a stalled tail and cutting from its best "
+        "iterate lost: on the small default scene (one run) the sub-steps' tails stalled at "
+        "the same floor, cuts cascaded to 1/16 sub-steps at step 6, the run was stopped "
+        "unfinished", "solver.max_cuts (step cuts), solver.noise_every (the noise-aware "
+        "acceptance of stalled tails)"),
+    ("solver", "two_pass"): Retired(
+        False, "cheap rounds continuing by corrections from the previous trial's RVE state "
+        "gained nothing: on the 60-particle test scene (one run) 4.25 full-solve "
+        "equivalents per step against 4.24 without it (the straight re-solves gave rf "
+        "0.049-0.072)", "solver.trial_rate (cheap rounds from the start-of-step state), "
+        "solver.rate_correction"),
+}
+
+
+def _drop_retired(raw, what: str):
+    """``raw`` without the :data:`RETIRED` keys it gives at their old value (which keeps
+    the behaviour: dropped silently); SceneError for one at any other value."""
+    if not isinstance(raw, dict):
+        return raw   # validate_table names it
+    out = dict(raw)
+    for (sec, key), r in RETIRED.items():
+        table = out.get(sec)
+        if not isinstance(table, dict) or key not in table:
+            continue
+        value = table[key]
+        if type(value) is not type(r.value) or value != r.value:
+            raise SceneError(
+                f"{what}: [{sec}].{key} was deleted: {r.why}. Only its old value "
+                f"{_toml_value(r.value)} is accepted (and ignored), got {_toml_value(value)}; "
+                f"what is left: {r.left}")
+        out[sec] = {k: v for k, v in table.items() if k != key}
+    return out
 
 
 @dataclass(frozen=True)
@@ -619,14 +653,9 @@ def _check_parallel_and_outputs(d):
 
 def _check_solver(d):
     sv = d["solver"]
-    if sv["rate_correction"] and (sv["trial_rate"] >= 1.0 or sv["two_pass"]):
-        _fail("solver", "rate_correction", f"needs solver.trial_rate < 1 and solver.two_pass "
-              f"= false (it corrects the cheap rate's stress), got trial_rate = "
-              f"{sv['trial_rate']!r}, two_pass = {sv['two_pass']!r}")
-    if sv["two_pass"] and d["material"]["kind"] == "dem" and \
-            d["rve"]["update"] != "restore":
-        _fail("solver", "two_pass", f"needs rve.update = 'restore' (a straight re-solve "
-              f"commits), got rve.update = {d['rve']['update']!r}")
+    if sv["rate_correction"] and sv["trial_rate"] >= 1.0:
+        _fail("solver", "rate_correction", f"needs solver.trial_rate < 1 (it corrects the "
+              f"cheap rate's stress), got trial_rate = {sv['trial_rate']!r}")
 
 
 _CROSS_CHECKS = (_check_specimen, _check_rve, _check_weak_zone, _check_loading, _check_effects,
@@ -666,7 +695,7 @@ def _validate_section(given, sec: str, keys: list[Key], what: str) -> dict:
 def validate_scene(raw: dict, source: str = "", path: str = "") -> Scene:
     """Check every section and key of a parsed TOML document; fill defaults."""
     what = f"scene {path}" if path else "scene"
-    data = validate_table(raw, SECTIONS, what)
+    data = validate_table(_drop_retired(raw, what), SECTIONS, what)
     try:
         for check in _CROSS_CHECKS:
             check(data)
@@ -762,6 +791,14 @@ def reference_markdown() -> str:
         out += [f"| `{k.name}` | {k.kind} | `{_toml_value(k.default)}` | {_allowed(k)} | "
                 f"{_cell(k.doc)} |" for k in keys]
         out.append("")
+    out += ["## Retired keys", "",
+            "Measured and deleted. A scene may still give one at its old value (stored scenes "
+            "of older runs do), which changes nothing and is ignored; any other value is "
+            "refused.", "", "| key | accepted value | why it was deleted | what is left |",
+            "|---|---|---|---|"]
+    out += [f"| `[{sec}].{key}` | `{_toml_value(r.value)}` | {_cell(r.why)} | {_cell(r.left)} |"
+            for (sec, key), r in RETIRED.items()]
+    out.append("")
     return "\n".join(out)
 
 

@@ -4,7 +4,8 @@ on one scene, judged against the perturbed ensemble of the reference (studies/en
 docs/ensemble.md).
 
     .venv/bin/python studies/bench_coupled.py [--scene studies/scenes/bench.toml] [--steps 10]
-        [--out runs/bench_coupled] [--members 4] [--repeats 1] [--ensemble DIR] [--only 2 3]
+        [--out runs/bench_coupled] [--members 4] [--repeats 1] [--ensemble DIR]
+        [--only 2 cheap-rounds-rate-correction]
 
 First the ensemble of the scene's first ``--steps`` load steps in OUT/ensemble: ``--members``
 runs of today's restore solver, member k ≥ 1 with every step's first Newton iterate perturbed
@@ -20,11 +21,7 @@ so a cost is a median with its spread), every setting it depends on given explic
      iterate solved straight at the scene's rate, which commits if it converges;
   3. 2 + the rate correction: a missed straight re-solve sends Newton back to cheap rounds
      with every point's stress offset by the rate's error measured there (at most twice);
-  4. two-pass: the rounds continue by corrections from the previous trial's RVE state, then
-     the straight re-solve;
-  5. stall cut: an attempt whose tail stalls stops at once, its best iterate seeds the cut;
   6. the secant first iterate (a cheap material model's equilibrium of the step);
-  7. 3 + 5 together;
   8. the secant Newton matrix along the iterate + the noise-aware acceptance (issue 12's
      solver; the only variant of those re-judged by the ensemble that passed cheaper);
   9. the serialized transport of the authors (restore, today's solver);
@@ -34,6 +31,11 @@ issue 23) the learned first iterate:
 
  10. 1 with each step's first iterate from the model (coupled.fem.predictor);
  11. 8 with the same.
+
+A variant's number never changes (docs/results.md cites them): 4 (two-pass), 5 (stall cut)
+and 7 (rate correction + stall cut) were measured and deleted with their solver keys
+(coupled.scene.RETIRED). ``--only`` takes numbers or the variants' names as folder slugs
+(``cheap-rounds-rate-correction``; the learned ones without the model's hash).
 
 Printed per variant (medians over the repeats, their range in brackets): the verdicts
 (``studies.ensemble.judge``: PASS count, the worst quantity and its largest distance in units
@@ -56,7 +58,7 @@ from pathlib import Path
 
 import numpy as np
 
-from coupled.scene import load_scene
+from coupled.scene import RETIRED, load_scene
 from studies.cli import parse_overrides, first_steps, packing_provider
 from studies.compare import ratio_text
 from studies.ensemble import (BY_NAME, Ensemble, cost_lines, divergence_line, judge,
@@ -66,30 +68,31 @@ from studies.ensemble import (BY_NAME, Ensemble, cost_lines, divergence_line, ju
 
 TODAY = {"rve.update": "restore", "parallel.transport": "resident", "solver.secant": False,
          "solver.noise_every": 0, "solver.anderson": 4, "solver.predictor": "extrapolate",
-         "solver.trial_rate": 1.0, "solver.rate_correction": 0, "solver.two_pass": False,
-         "solver.stall_cut": False}
+         "solver.trial_rate": 1.0, "solver.rate_correction": 0}
 # the earlier solver issue's Newton-matrix and convergence variants (bench_surrogate's 2)
 NOISE_AWARE = {"solver.noise_every": 1, "solver.stagnation": 2, "solver.noise_k": 2.0,
                "solver.noise_cap": 1.0, "solver.anderson_noise": True}
 SECANT = {"solver.secant": True, "solver.secant_mode": "iterate", "solver.secant_floor": 0.05}
 CHEAP = {"solver.trial_rate": 0.3}
 RATE_CORRECTION = {**CHEAP, "solver.rate_correction": 2}
-STALL_CUT = {"solver.stall_cut": True}
-VARIANTS = [
-    ("restore, today's solver", {}),
-    ("cheap trial rounds (trial_rate 0.3)", CHEAP),
-    ("cheap rounds + rate correction", RATE_CORRECTION),
-    ("two-pass (corrections, then a straight re-solve)", {"solver.two_pass": True}),
-    ("stall cut", STALL_CUT),
-    ("secant first iterate", {"solver.predictor": "secant"}),
-    ("rate correction + stall cut", {**RATE_CORRECTION, **STALL_CUT}),
-    ("secant along the iterate + noise-aware", {**SECANT, **NOISE_AWARE}),
-    ("serialized (authors), today's solver", {"parallel.transport": "serialized"}),
-]
-SERIALIZED = len(VARIANTS)
-LEARNED = [("learned first iterate", {}),
-           ("learned first iterate + secant along the iterate + noise-aware",
-            {**SECANT, **NOISE_AWARE})]
+# number -> (name, overrides); the numbers are fixed (the docs cite them), never reused
+VARIANTS = {
+    1: ("restore, today's solver", {}),
+    2: ("cheap trial rounds (trial_rate 0.3)", CHEAP),
+    3: ("cheap rounds + rate correction", RATE_CORRECTION),
+    6: ("secant first iterate", {"solver.predictor": "secant"}),
+    8: ("secant along the iterate + noise-aware", {**SECANT, **NOISE_AWARE}),
+    9: ("serialized (authors), today's solver", {"parallel.transport": "serialized"}),
+}
+SERIALIZED = 9
+LEARNED = {10: ("learned first iterate", {}),
+           11: ("learned first iterate + secant along the iterate + noise-aware",
+                {**SECANT, **NOISE_AWARE})}
+# variants deleted with their solver keys: number -> (name, the key; its measurement is
+# coupled.scene.RETIRED's)
+DELETED = {4: ("two-pass (corrections, then a straight re-solve)", "solver.two_pass"),
+           5: ("stall cut", "solver.stall_cut"),
+           7: ("rate correction + stall cut", "solver.stall_cut")}
 
 
 def slug(name: str) -> str:
@@ -112,19 +115,22 @@ def main(argv=None):
     ap.add_argument("--json", help="write the table as JSON here too")
     ap.add_argument("--set", action="append", default=[], metavar="section.key=value",
                     help="scene overrides for every run (e.g. specimen.elements=[1,1,2])")
-    ap.add_argument("--only", type=int, nargs="+", metavar="K",
-                    help="run only these variants (1-based; 1 and the ensemble always run)")
+    ap.add_argument("--only", nargs="+", metavar="K",
+                    help="run only these variants, by number or name slug (e.g. 3 or "
+                    "cheap-rounds-rate-correction; 1 and the ensemble always run)")
     ap.add_argument("--model", help="a response model (femxdem train --kind response): adds "
                     "variants 10 and 11, the learned first iterate")
     a = ap.parse_args(argv)
-    model, variants = None, list(VARIANTS)
+    model, variants = None, dict(VARIANTS)
     if a.model:
         from surrogate import MatrixPredictor
         model = MatrixPredictor.load(a.model)
         if model.kind != "response":
             raise SystemExit(f"--model {a.model}: a model of kind 'response' gives the "
                              f"first iterate; this one is of kind {model.kind!r}")
-        variants += [(f"{name} ({model.data_hash[:8]})", over) for name, over in LEARNED]
+        variants.update({k: (f"{name} ({model.data_hash[:8]})", over)
+                         for k, (name, over) in LEARNED.items()})
+    chosen = chosen_variants(a.only, variants)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     if a.ensemble:
@@ -139,10 +145,9 @@ def main(argv=None):
                          f"got {a.repeats}")
     base = load_scene(a.scene, common)
     provide = packing_provider(log=lambda m: None)
-    chosen = sorted(set(a.only or range(1, len(variants) + 1)) | {1})
     rows = []
     for k in chosen:
-        name, over = variants[k - 1]
+        name, over = variants[k]
         runs = []
         # variant 1's runs are all the members (the cost distribution others are read
         # against); the serialized transport (only slower, never other numbers) runs once
@@ -155,13 +160,39 @@ def main(argv=None):
                         {**common, **over, **member_overrides(base, r, ens.perturbation)},
                         log=lambda m: print(m, flush=True), provide=provide,
                         label=f"{k}. {name}, repeat {r}",
-                        predictor=model if k > len(VARIANTS) else None)
+                        predictor=model if k in LEARNED else None)
             runs.append(row(k, name, folder, ens))
         rows.append(aggregate(k, name, runs))
     _print(rows, ens, a, base)
     if a.json:
         Path(a.json).write_text(json.dumps(rows, indent=1, default=float))
     return 0
+
+
+def chosen_variants(only, variants: dict) -> list[int]:
+    """The numbers of the variants ``--only`` names (numbers or name slugs; a learned one's
+    slug with or without the model's hash), with 1; all without ``--only``. A deleted
+    number, a learned one without ``--model`` and an unknown name are refused."""
+    if not only:
+        return sorted(variants)
+    names = {slug(name): k for table in (DELETED, LEARNED, variants)
+             for k, (name, _) in table.items()}
+    chosen = {1}
+    for word in only:
+        k = int(word) if word.isdigit() else names.get(word)
+        if k in variants:
+            chosen.add(k)
+        elif k in DELETED:
+            name, key = DELETED[k]
+            why = RETIRED[tuple(key.split("."))].why
+            raise SystemExit(f"--only {word}: variant {k} ({name}) was deleted with {key}: "
+                             f"{why}")
+        elif k in LEARNED:
+            raise SystemExit(f"--only {word}: variant {k} needs --model (a response model)")
+        else:
+            known = ", ".join(f"{k} ({slug(name)})" for k, (name, _) in variants.items())
+            raise SystemExit(f"--only {word}: no such variant; the variants: {known}")
+    return sorted(chosen)
 
 
 def add_members_option(ap) -> None:

@@ -1,8 +1,9 @@
 """Cheap rounds (issue 22): the cost of a run in full-solve equivalents, cheap Newton rounds
-with a straight full-rate commit (solver.trial_rate), the secant predictor, stopping stalled
-attempts (solver.stall_cut). Analytic materials through the constitutive interface, and
-real 60-particle YADE RVEs: a committed state is a straight full-rate solve of its committed
-increment, bit for bit, and a resumed run with every new key equals an uninterrupted one."""
+with a straight full-rate commit (solver.trial_rate) and the rate correction, the secant
+predictor. Analytic materials through the constitutive interface, and real 60-particle YADE
+RVEs: a committed state is a straight full-rate solve of its committed increment, bit for
+bit, and a resumed run with every new key equals an uninterrupted one. (solver.two_pass and
+solver.stall_cut were measured and deleted: tests/test_scene.py checks their retirement.)"""
 from __future__ import annotations
 
 import hashlib
@@ -26,17 +27,16 @@ class Softening(Material):
     the material softens along its path and the reported tangent is ever stiffer than it.
 
     ``noise``: seeded noise of noise·p0 per stress component (a function of ∇Δu and the
-    rate, as a restored RVE's repeatable answer), times max|∇Δu| / ``noise_ref`` if given
-    (a noise that shrinks with the increment: halving the step helps). ``bias``: a cheap
-    trial (rate < 1) is stiffer by bias·(1 − rate), as a faster DEM loading is. Every trial's
-    rate is kept; a commit of a cheap trial is refused."""
+    rate, as a restored RVE's repeatable answer). ``bias``: a cheap trial (rate < 1) is
+    stiffer by bias·(1 − rate), as a faster DEM loading is. Every trial's rate is kept; a
+    commit of a cheap trial is refused."""
 
-    def __init__(self, n, noise=0.0, noise_ref=None, bias=0.0, gamma_r=2e-3, seed=7):
+    def __init__(self, n, noise=0.0, bias=0.0, gamma_r=2e-3, seed=7):
         el = LinearElastic(1e8, 0.25, n, initial_stress=-P0 * np.eye(3))
         self._stress, self._tangent = el.stress.copy(), el.tangent.copy()
         self.mu = el.mu
         self.gamma, self.gamma_r = np.zeros(n), gamma_r
-        self.noise, self.noise_ref, self.bias, self.seed = noise, noise_ref, bias, seed
+        self.noise, self.bias, self.seed = noise, bias, seed
         self.rates, self._last = [], None
 
     def _answer(self, H, rate):
@@ -52,9 +52,7 @@ class Softening(Material):
             h = hashlib.sha256(np.ascontiguousarray(H).tobytes() + repr(rate).encode()).digest()
             z = np.random.default_rng([self.seed, int.from_bytes(h[:8], "little")])
             z = z.standard_normal(s.shape)
-            amp = self.noise * P0 * (1.0 if self.noise_ref is None
-                                     else float(np.abs(H).max()) / self.noise_ref)
-            s = s + amp * 0.5 * (z + np.swapaxes(z, 1, 2))
+            s = s + self.noise * P0 * 0.5 * (z + np.swapaxes(z, 1, 2))
         self.rates.append(rate)
         self._last = (s, g, rate)
         return Response(s, self._tangent)
@@ -62,7 +60,7 @@ class Softening(Material):
     def trial(self, grad_du):
         return self._answer(grad_du, 1.0)
 
-    def cheap_trial(self, grad_du, rate=1.0, incremental=False):
+    def cheap_trial(self, grad_du, rate=1.0):
         return self._answer(grad_du, rate)
 
     def commit(self):
@@ -124,12 +122,10 @@ def test_rate_correction_brings_the_cheap_rounds_to_the_full_rate_equilibrium():
     assert abs(a - b) < 5e-3 * abs(b)
 
 
-def test_rate_correction_needs_cheap_rounds_without_two_pass():
-    for solver in ({"rate_correction": 1}, {"rate_correction": 1, "trial_rate": 0.3,
-                                             "two_pass": True}):
-        with pytest.raises(SceneError, match=r"\[solver\]\.rate_correction needs "
-                                             r"solver.trial_rate < 1"):
-            validate_scene({"solver": solver})
+def test_rate_correction_needs_cheap_rounds():
+    with pytest.raises(SceneError, match=r"\[solver\]\.rate_correction needs "
+                                         r"solver.trial_rate < 1"):
+        validate_scene({"solver": {"rate_correction": 1}})
     validate_scene({"solver": {"rate_correction": 1, "trial_rate": 0.3}})
     with pytest.raises(ValueError, match="rate_correction"):
         SolverOptions(rate_correction=-1)
@@ -170,62 +166,11 @@ def test_secant_predictor_starts_closer_than_extrapolation_on_a_softening_materi
     assert sum(first["secant"][1:]) < 0.6 * sum(first["tangent"][1:])
 
 
-class _Rounds:
-    """Observer: the increment, the residual and the step fraction of every trial."""
-
-    def __init__(self):
-        self.grads, self.rf, self.fraction = [], [], []
-
-    def on_iteration(self, info):
-        self.rf.append(info.force_residual)
-        self.fraction.append(info.fraction)
-
-    def on_trial(self, ev):
-        self.grads.append(ev.grad_du.copy())
-
-    def on_commit(self, ev):
-        pass
-
-
-def _stalling(stall_cut):
-    """A noise that shrinks with the increment: the full step's and the half step's tails
-    stall above rtol (the attempts fail), a quarter step converges."""
-    spec = cube_mesh(size=(0.05, 0.05, 0.1), elements=(1, 1, 2))
-    obs = _Rounds()
-    mat = Softening(16, noise=2.4e-3, noise_ref=2e-3)
-    o = SolverOptions(rtol_force=1e-3, max_iter=12, max_cuts=3, anderson=4,
-                      predictor="tangent", stall_cut=stall_cut)
-    s = Solver(spec, mat, platen_bc(spec), o, pressure=P0, observers=[obs])
-    recs = _load(s, strain=0.002, steps=1, first_step=0.0)
-    return s, recs, obs
-
-
-def test_a_stalled_attempt_stops_and_the_cut_starts_from_its_best_iterate():
-    """Without stall_cut each failing attempt runs its 12 rounds (measured: 24 thrown
-    away, 37 in all); with it an attempt stops as soon as its tail stalls (12 thrown away,
-    24 in all), and the halved sub-step's first iterate is the failed attempt's best
-    iterate scaled by 1/2."""
-    plain, precs, _ = _stalling(False)
-    s, recs, obs = _stalling(True)
-    assert precs[0].cuts == recs[0].cuts == 2
-    assert precs[0].failed_rounds == 12 * precs[0].cuts
-    assert 0 < recs[0].failed_rounds < precs[0].failed_rounds and s.stall_stops >= 1
-    assert s.trials_total < plain.trials_total
-    full = [i for i, f in enumerate(obs.fraction) if f == 1.0]
-    assert len(full) < 12                        # the first attempt stopped early
-    best = full[int(np.argmin([obs.rf[i] for i in full]))]
-    np.testing.assert_allclose(obs.grads[full[-1] + 1], 0.5 * obs.grads[best], rtol=1e-12,
-                               atol=1e-18)
-    assert all(r.force_residuals[-1] <= s.opt.rtol_force for r in recs)
-
-
 @pytest.mark.parametrize("levers", [
-    {}, {"trial_rate": 0.5}, {"predictor": "secant"}, {"stall_cut": True},
-    {"two_pass": True}, {"trial_rate": 0.5, "rate_correction": 2},
-    {"trial_rate": 0.5, "predictor": "secant", "stall_cut": True, "two_pass": True},
-    {"trial_rate": 0.5, "predictor": "secant", "stall_cut": True, "rate_correction": 2}],
-    ids=["base", "trial_rate", "secant", "stall_cut", "two_pass", "rate_correction", "all",
-         "all-rate_correction"])
+    {}, {"trial_rate": 0.5}, {"predictor": "secant"}, {"trial_rate": 0.5, "rate_correction": 2},
+    {"trial_rate": 0.5, "predictor": "secant"},
+    {"trial_rate": 0.5, "predictor": "secant", "rate_correction": 2}],
+    ids=["base", "trial_rate", "secant", "rate_correction", "trial_rate+secant", "all"])
 def test_each_lever_converges_on_a_noisy_material(levers):
     """Noise at the tolerance (3e-3 p0 per component, rtol 2e-3) and the noise-aware rule:
     every lever, alone and together, loads the four steps without a failure, commits only
@@ -262,7 +207,7 @@ def test_a_restarted_solver_with_the_new_keys_continues_bit_for_bit():
     """state() / load_state() after two of four steps, with every new lever on (the secant
     predictor's pairs are part of the state): the same records and displacement, bit for
     bit, as the uninterrupted run."""
-    keys = dict(trial_rate=0.5, predictor="secant", stall_cut=True, two_pass=True, noise_every=1,
+    keys = dict(trial_rate=0.5, predictor="secant", rate_correction=2, noise_every=1,
                 rtol_force=2e-3, max_iter=12, max_cuts=3)
 
     def incs():
@@ -303,20 +248,10 @@ def test_cost_in_full_solve_equivalents():
     ("trial_rate", "fast", r"\[solver\]\.trial_rate must be a finite number"),
     ("predictor", "secants", r"\[solver\]\.predictor must be one of \['extrapolate', "
                              r"'tangent', 'secant'\]"),
-    ("stall_cut", "yes", r"\[solver\]\.stall_cut must be true or false"),
-    ("two_pass", 1, r"\[solver\]\.two_pass must be true or false"),
 ])
 def test_the_new_keys_are_refused_by_name(key, value, words):
     with pytest.raises(SceneError, match=words):
         validate_scene({"solver": {key: value}})
-
-
-def test_two_pass_needs_restore_updates():
-    with pytest.raises(SceneError, match=r"\[solver\]\.two_pass needs rve.update = "
-                                         r"'restore'.*'incremental'"):
-        validate_scene({"solver": {"two_pass": True}, "rve": {"update": "incremental"}})
-    validate_scene({"solver": {"two_pass": True}, "rve": {"update": "incremental"},
-                    "material": {"kind": "linear_elastic"}, "outputs": {"fields": ["stress"]}})
 
 
 def test_solver_options_refuse_a_rate_out_of_range():
@@ -328,8 +263,7 @@ def test_solver_options_refuse_a_rate_out_of_range():
 
 def test_the_new_keys_are_off_by_default():
     sv = validate_scene({}).solver
-    assert sv.trial_rate == 1.0 and sv.stall_cut is False and sv.predictor == "extrapolate"
-    assert sv.two_pass is False
+    assert sv.trial_rate == 1.0 and sv.rate_correction == 0 and sv.predictor == "extrapolate"
 
 
 # ---------------------------------------------------------------------------- real RVEs
@@ -338,38 +272,31 @@ SOLVER = """
 [solver]
 trial_rate = {rate}
 predictor = "{predictor}"
-stall_cut = {stall_cut}
-two_pass = {two_pass}
 """
 
 
-def _scene_file(tmp_path, strain=0.004, steps=2, rate=0.3, predictor="extrapolate",
-                stall_cut="false", two_pass="false"):
+def _scene_file(tmp_path, strain=0.004, steps=2, rate=0.3, predictor="extrapolate"):
     """The small scene of tests/test_coupled_run.py (16 RVEs of 60 particles) on the serial
     backend, with the new [solver] keys."""
     from test_coupled_run import scene
     p = scene(tmp_path, strain=strain, steps=steps, backend="serial", workers=1)
-    p.write_text(p.read_text() + SOLVER.format(rate=rate, predictor=predictor,
-                                               stall_cut=stall_cut, two_pass=two_pass))
+    p.write_text(p.read_text() + SOLVER.format(rate=rate, predictor=predictor))
     return p
 
 
-@pytest.mark.parametrize("rate,two_pass", [(0.3, "false"), (1.0, "true")],
-                         ids=["trial_rate", "two_pass"])
-def test_a_committed_state_is_a_straight_full_rate_solve_bit_for_bit(tmp_path, packing_cache,
-                                                                      rate, two_pass):
-    """Two load steps on 16 real RVEs (fork restores), cheap rounds at trial_rate 0.3, or
-    two-pass rounds (corrections from the previous trial state): every point's committed
-    stress and tangent equal, bit for bit, those of a fresh RVE that solves the committed
-    increments from the packing in turn at the scene's rate; the cheap rounds cost fewer
-    DEM steps than straight ones; the summary counts the full-solve equivalents."""
+def test_a_committed_state_is_a_straight_full_rate_solve_bit_for_bit(tmp_path, packing_cache):
+    """Two load steps on 16 real RVEs (fork restores), cheap rounds at trial_rate 0.3: every
+    point's committed stress and tangent equal, bit for bit, those of a fresh RVE that
+    solves the committed increments from the packing in turn at the scene's rate; the cheap
+    rounds cost fewer DEM steps than straight ones; the summary counts the full-solve
+    equivalents."""
     from coupled.dem.increment import solve_steps
     from coupled.dem.rve import RVE
     from coupled.run import run_scene
     from coupled.scene import load_scene
     from data_schema import read_records
     from rve_sampling.packing import prepare_packing, spec_from_section
-    sc = load_scene(_scene_file(tmp_path, rate=rate, two_pass=two_pass))
+    sc = load_scene(_scene_file(tmp_path, rate=0.3))
     out = tmp_path / "run"
     from rve_sampling.packing import packing_provider
     lines = []
@@ -409,13 +336,11 @@ def test_a_committed_state_is_a_straight_full_rate_solve_bit_for_bit(tmp_path, p
 
 @pytest.mark.slow
 def test_a_resumed_run_with_the_new_keys_equals_an_uninterrupted_one(tmp_path, packing_cache):
-    """trial_rate, two-pass rounds, the secant predictor and stall_cut on: a run killed
-    after its step-2 checkpoint and resumed gives the uninterrupted run's results, log and
-    costs."""
+    """trial_rate and the secant predictor on: a run killed after its step-2 checkpoint and
+    resumed gives the uninterrupted run's results, log and costs."""
     from data_schema import read_records
     from test_coupled_run import _run_and_kill, assert_same_numbers, femxdem, results
-    sc = _scene_file(tmp_path, strain=0.004, steps=4, rate=0.5, predictor="secant",
-                     stall_cut="true", two_pass="true")
+    sc = _scene_file(tmp_path, strain=0.004, steps=4, rate=0.5, predictor="secant")
     full = tmp_path / "full"
     femxdem("run", sc, "--out", full)
     killed = tmp_path / "killed"
@@ -508,57 +433,3 @@ def test_sparse_checkpoints_replay_cheap_increments_at_their_rate(packing_cache)
     assert out[1][1] == 3 and out[10][1] == 3
     np.testing.assert_allclose(out[10][0], out[1][0], rtol=0,
                                atol=1e-9 * np.abs(out[1][0]).max())
-
-
-def test_two_pass_rounds_continue_by_corrections_and_a_straight_round_restores(packing_cache):
-    """Rounds that ask for corrections (two-pass) under restore updates: a small change is
-    applied as the correction from the previous trial state, a large one restores; in the
-    fork scheme a round that restarts some points forks a new child in which the others
-    are taken along their correction paths again. Every answer equals, bit for bit, the
-    in-memory chain of a fresh RVE and the checkpoint host's; a straight round at the same
-    increment does not repeat a state reached by corrections: it restores and solves
-    straight."""
-    from coupled.dem.rve import RVE
-    from coupled.pool import Assignment, RVEHost, RVEOptions, correction
-    from coupled.pool.snapshot import ShardHost, fork_available
-    path = _packing60()
-    a = {0: _grad(1.0), 1: 1.1 * _grad(1.0)}
-    rounds = [    # (increments, incremental?)
-        ({0: a[0], 1: a[1]}, False),
-        ({0: 1.05 * a[0], 1: 0.3 * a[1]}, True),     # 0 corrects, 1 restores (large)
-        ({0: 1.08 * a[0], 1: 0.32 * a[1]}, True),    # both correct
-        ({1: 1.2 * a[1]}, True),                     # 1 restores: 0 rides along its path
-        ({0: 1.1 * a[0], 1: 1.22 * a[1]}, True),     # both correct
-        ({0: 1.1 * a[0], 1: 1.22 * a[1]}, False),    # straight: both restore
-    ]
-    hosts = {"checkpoint": RVEHost(0)}
-    if fork_available():
-        hosts["fork"] = ShardHost(0)
-    answers = {}
-    for name, host in hosts.items():
-        host.handle("load", (RVEOptions(restore=name), [Assignment(p, path, "p60")
-                                                        for p in range(2)]))
-        answers[name] = [host.handle("trial", (inc, 2e-3, 1.0, corr) if corr else (inc, 2e-3))
-                         for inc, corr in rounds]
-        host.handle("commit", None)
-        host.handle("close", None)
-    ck = answers["checkpoint"]
-    assert [ck[k][0].restored for k in (1, 2, 4, 5)] == [False, False, False, True]
-    assert [ck[k][1].restored for k in (1, 2, 3, 4, 5)] == [True, False, True, False, True]
-    assert ck[2][0].dem_steps < 0.2 * ck[0][0].dem_steps       # a correction of 3 %
-    # point 0's chain: a, then corrections to 1.05 a, 1.08 a, 1.1 a; then 1.1 a straight
-    chain, ref = [a[0], 1.05 * a[0], 1.08 * a[0], 1.1 * a[0]], RVE(path)
-    want = [ref.solve(chain[0])] + [ref.solve(correction(g, p))
-                                    for p, g in zip(chain, chain[1:])]
-    ref.close()
-    ref = RVE(path)
-    want.append(ref.solve(1.1 * a[0]))
-    ref.close()
-    got = [ck[k][0] for k in (0, 1, 2, 4, 5)]
-    for w, g in zip(want, got):
-        assert np.array_equal(w.stress, g.stress)
-    for k, (inc, _) in enumerate(rounds):
-        for p in inc:
-            for other in answers.values():
-                assert np.array_equal(other[k][p].stress, ck[k][p].stress), (k, p)
-                assert np.array_equal(other[k][p].tangent, ck[k][p].tangent), (k, p)

@@ -1,6 +1,7 @@
 """Scenes: every key is checked before any DEM runs; defaults fill what is not given."""
 from __future__ import annotations
 
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -149,6 +150,54 @@ def test_an_override_into_a_value_that_is_not_a_table_is_refused(tmp_path):
     path.write_text("rve = 3\n")
     with pytest.raises(SceneError, match=r"\[rve\] must be a table"):
         load_scene(path, {"rve.particles": 100})
+
+
+# retired keys (coupled.scene.RETIRED): measured and deleted, still read at their old value
+
+DEFAULT_SCENE = Path(__file__).parents[1] / "studies" / "scenes" / "default.toml"
+
+
+def test_a_retired_key_at_its_old_value_is_dropped():
+    plain = validate_scene({"solver": {"rtol_force": 0.02}})
+    old = validate_scene({"solver": {"rtol_force": 0.02, "two_pass": False, "stall_cut": False}})
+    assert old.data == plain.data and old.to_toml() == plain.to_toml()
+    assert "two_pass" not in old.to_toml() and "stall_cut" not in old.to_toml()
+
+
+@pytest.mark.parametrize("key,text", [("stall_cut", "true"), ("two_pass", "true"),
+                                      ("two_pass", "0")])
+def test_a_retired_key_at_another_value_is_refused_saying_it_was_deleted(tmp_path, key, text):
+    """In a scene file, a --set override and a stored scene's text alike: the message names
+    the key, says it was deleted, why (the measurement) and what is left."""
+    from coupled.scene import RETIRED
+    r = RETIRED[("solver", key)]
+    path = tmp_path / "s.toml"
+    path.write_text(f"[solver]\n{key} = {text}\n")
+    value = tomllib.loads(path.read_text())["solver"][key]
+    for read in (lambda: load_scene(path), lambda: scene_from_text(path.read_text()),
+                 lambda: load_scene(DEFAULT_SCENE, {f"solver.{key}": value})):
+        with pytest.raises(SceneError, match=rf"\[solver\]\.{key} was deleted: ") as err:
+            read()
+        assert r.why in str(err.value) and r.left in str(err.value)
+        assert f"got {text}" in str(err.value)
+
+
+def test_a_stored_scene_with_retired_keys_reads_as_todays():
+    """An old run's stored scene has stall_cut = false and two_pass = false: resuming it and
+    comparing it with today's scene (the ensemble's same-scene test) find no difference."""
+    from coupled.run_folder import read_today, scene_differences
+    today = load_scene(DEFAULT_SCENE).to_toml()
+    stored = today.replace("[solver]\n", "[solver]\nstall_cut = false\ntwo_pass = false\n")
+    assert stored != today and "two_pass = false" in stored
+    assert read_today(stored) == today
+    assert scene_differences(stored, today) == []
+
+
+def test_the_reference_lists_the_retired_keys():
+    from coupled.scene import RETIRED
+    md = reference_markdown()
+    for (sec, key), r in RETIRED.items():
+        assert f"| `[{sec}].{key}` |" in md and f"| `{key}` |" not in md
 
 
 @pytest.mark.parametrize("name", ["default", "paper-cube_ctc", "run.2", "_x", "A" * 100])

@@ -29,10 +29,8 @@ class Convergence:
 
     def _stalled(self, k, stall, best, best_trial, trial, res, corrections, step, p_end,
                  fh, dh) -> Outcome | None:
-        """What a full-rate round's tail says: go on (None); a noise-band exit (the trial, or
-        the tail's best iterate solved again, commits); or, with ``stall_cut``, a stalled
-        tail that stops the attempt (its best iterate goes to the cut sub-step) while a cut
-        is left: the last attempt a step may make has all its max_iter rounds."""
+        """What a full-rate round's tail says: go on (None), or a noise-band exit (the trial,
+        or the tail's best iterate solved again, commits)."""
         o = self.opt
         if o.noise_every and (stall >= o.stagnation or k >= o.max_iter):
             cap = o.rtol_force * (1.0 + o.noise_cap)
@@ -49,9 +47,6 @@ class Convergence:
                 # not follow): one round re-solves its best iterate, which then commits
                 self.stagnation_exits += 1
                 return self._resolve(best_trial, step, p_end, fh, dh)
-        if o.stall_cut and self._may_stop and stall >= o.stagnation:
-            self.stall_stops += 1
-            return Outcome(None, trial.H, fh, "stalled", ref=res.ref, best=best_trial)
         return None
 
     def _resolve(self, tr: TrialState, step, p_end, fh, dh) -> Outcome:

@@ -99,8 +99,6 @@ class Solver(NewtonMatrices, Predictors, Residuals, Convergence, Checkpointing, 
         self.noise = float("nan")   # σ̂: the pooled measured residual noise (relative)
         self.noise_history: list[tuple[int, float]] = []   # (step, σ̂)
         self.stagnation_exits = 0   # steps committed by the noise-aware stagnation rule
-        self.stall_stops = 0        # attempts stopped at a stalled tail (stall_cut)
-        self._may_stop = True       # a stalled attempt may stop: a cut is left after it
         # the committed (s, y) pairs: the secant Newton matrix's, or the secant predictor's
         self._pairs = self.secant
         if self._pairs is None and self.opt.predictor == "secant":
@@ -164,38 +162,33 @@ class Solver(NewtonMatrices, Predictors, Residuals, Convergence, Checkpointing, 
         x = self.x if x is None else x
         return np.einsum("qa,eai->eqi", self.rule.N, x[self.spec.conn]).reshape(-1, 3)
 
-    def _attempt(self, dw: float, p_end: float, step: int, substep: int, frac: float,
-                 seed=None) -> TrialState:
+    def _attempt(self, dw: float, p_end: float, step: int, substep: int,
+                 frac: float) -> TrialState:
         """Newton iterations for one (sub)increment from the committed state; no commit.
         Every iterate is the material's own response (a learned Newton matrix shapes the
-        iterates, never answers for the material). ``seed``: an earlier attempt's best
-        iterate as the first one; a NotConverged carries this attempt's as ``seed``."""
+        iterates, never answers for the material)."""
         self._attempt_rounds = 0
-        out = self._iterate(dw, p_end, step, substep, frac, seed)
+        out = self._iterate(dw, p_end, step, substep, frac)
         if out.trial is None:
-            err = NotConverged(out.force_hist, out.reason)
-            if out.best is not None:
-                err.seed = (out.best.du.reshape(-1).copy(), dw)
-            raise err
+            raise NotConverged(out.force_hist, out.reason)
         return out.trial
 
     def _trial(self, H: np.ndarray, cheap: bool):
-        """The material's response at H: a straight trial, or a cheap round (at trial_rate,
-        continuing from the last trial with two_pass: ``Material.cheap_trial``; a material
-        without one answers ``trial``)."""
+        """The material's response at H: a straight trial, or a cheap round (at trial_rate:
+        ``Material.cheap_trial``; a material without one answers ``trial``)."""
         if cheap:
             self._cheap_rounds += 1
             fn = getattr(self.model, "cheap_trial", None)
             if fn is not None:
-                return fn(H, self.opt.trial_rate, self.opt.two_pass)
+                return fn(H, self.opt.trial_rate)
         return self.model.trial(H)
 
-    def _iterate(self, dw: float, p_end: float, step: int, substep: int, frac: float,
-                 seed=None) -> Outcome:
-        """One Newton attempt: the trial that converged, or None with the reason (and the
-        attempt's best iterate). With ``trial_rate`` < 1 or ``two_pass`` the rounds are cheap
-        until one converges or their tail stalls; that (best) iterate is then solved
-        straight at the full rate, which commits if it converges, else Newton goes on with
+    def _iterate(self, dw: float, p_end: float, step: int, substep: int,
+                 frac: float) -> Outcome:
+        """One Newton attempt: the trial that converged, or None with the reason. With
+        ``trial_rate`` < 1 the rounds are cheap until one converges or their tail stalls;
+        that (best) iterate is then solved straight at the full rate, which commits if it
+        converges, else Newton goes on with
         straight full-rate rounds — or, with ``rate_correction``, with cheap rounds again,
         their stress offset by the rate's error measured at that iterate."""
         o, asm, t0 = self.opt, self.asm, time.perf_counter()
@@ -208,7 +201,7 @@ class Solver(NewtonMatrices, Predictors, Residuals, Convergence, Checkpointing, 
         # iteration 0: committed stress and tangent on x_n
         x_load = x_n if (upd and o.pressure_stiffness) else None
         R = self._external(x_n, p_end) - asm.internal_force(self.geom, self.model.stress)
-        du = self._first_iterate(dw, p_end, step, substep, frac, prescribed, x_load, R, seed)
+        du = self._first_iterate(dw, p_end, step, substep, frac, prescribed, x_load, R)
         rd = 1.0
         fh, dh = [], []
         xs, fs = [], []  # Anderson history: iterates and their Newton steps (free DOFs)
@@ -220,7 +213,7 @@ class Solver(NewtonMatrices, Predictors, Residuals, Convergence, Checkpointing, 
         corrections = []          # relative size max|ΔH| / max|H| of each Newton correction
         if self.secant is not None:
             self.secant.reset_trials()
-        cheap = o.trial_rate < 1.0 or o.two_pass   # the cheap phase of the attempt
+        cheap = o.trial_rate < 1.0   # the cheap phase of the attempt
         confirm = False           # this round re-solves a cheap iterate straight, full rate
         # rate correction: the cheap rounds' stress offset (σ_full − σ_cheap at the last
         # re-solved iterate), the cheap stress of the iterate being re-solved, passes left
@@ -283,7 +276,7 @@ class Solver(NewtonMatrices, Predictors, Residuals, Convergence, Checkpointing, 
                 back = None
                 continue
             elif not np.isfinite(res.rf) or res.rf > o.divergence:
-                return Outcome(None, H, fh, "diverged", best=best_trial)
+                return Outcome(None, H, fh, "diverged")
             else:
                 # noise-aware stagnation: no progress beyond σ̂ for a while, within the band
                 progress = self.noise if np.isfinite(self.noise) else 0.1 * o.rtol_force
@@ -322,7 +315,7 @@ class Solver(NewtonMatrices, Predictors, Residuals, Convergence, Checkpointing, 
             du[asm.free_dofs] += delta
             nu = np.linalg.norm(du)
             rd = float(np.linalg.norm(delta) / nu) if nu > 0 else 0.0
-        return Outcome(None, H, fh, "maximum iterations reached", ref=res.ref, best=best_trial)
+        return Outcome(None, H, fh, "maximum iterations reached", ref=res.ref)
 
     def _observe_trial(self, step, H, resp) -> None:
         if self._step_xyz is None:

@@ -101,23 +101,13 @@ class SolverOptions:
     # with straight full-rate rounds from it. What commits is always a straight full-rate
     # trial. 1: off (every round at the full rate)
     trial_rate: float = 1.0
-    # two-pass: the cheap rounds continue from the previous trial's state (an RVE applies
-    # the correction only: DEM steps in proportion to it), then the straight re-solve as
-    # above. Needs restore updates (the straight trial restores a state reached by
-    # corrections)
-    two_pass: bool = False
-    # no thrown-away attempts: an attempt whose tail stalls (the stagnation rule, outside
-    # the noise band) is stopped at once instead of after max_iter while a cut is left
-    # after it (the step's last attempt has all its rounds), and the halved sub-step starts
-    # from that attempt's best iterate scaled to it (instead of the predictor)
-    stall_cut: bool = False
     # rate correction (defect correction between the two rates): when the full-rate
     # re-solve of a cheap iterate H* does not converge, Newton goes back to cheap rounds
     # with every point's cheap stress offset by σ_full(H*) − σ_cheap(H*), the rate's own
     # error measured where it matters, instead of going on at the full rate; at most this
-    # many times an attempt (0: off). Needs trial_rate < 1 and two_pass off (a two-pass
-    # round continues from the full-rate state: its offset would be counted twice)
+    # many times an attempt (0: off). Needs trial_rate < 1
     rate_correction: int = 0
+    # (two_pass and stall_cut were measured and deleted: coupled.scene.RETIRED says why)
 
     def __post_init__(self):
         if self.criterion not in ("force", "disp", "both", "either"):

@@ -23,9 +23,7 @@ the rest of the run. (The issue words the test as "first residual higher"; the n
 iterate's residual would cost a DEM solve per step, its distance to where the step
 committed costs nothing and is what a first iterate is for.)
 
-A failed attempt may hand its best iterate to the next one (``solver.stall_cut``): the
-halved sub-step then starts from it, scaled to the sub-step, whatever the predictor. An
-ensemble member perturbs the first iterate (``solver.perturbation``) after all of this.
+An ensemble member perturbs the first iterate (``solver.perturbation``) after all of this.
 """
 from __future__ import annotations
 
@@ -50,14 +48,12 @@ class Predictors:
     """The solver's first iterates (whose attributes these methods use)."""
 
     def _first_iterate(self, dw: float, p_end: float, step: int, substep: int, frac: float,
-                       prescribed: np.ndarray, x_load, R: np.ndarray, seed=None) -> np.ndarray:
-        """Δu (all DOFs) of the attempt's first trial. ``seed``: (Δu, platen Δu_z) of an
-        earlier attempt's best iterate, scaled to this one instead of any predictor."""
+                       prescribed: np.ndarray, x_load, R: np.ndarray) -> np.ndarray:
+        """Δu (all DOFs) of the attempt's first trial."""
         o, asm = self.opt, self.asm
         free = asm.free_dofs
         du = prescribed.copy()
-        last = self._last_increment if seed is None else seed
-        kind = o.predictor if seed is None else "extrapolate"
+        last, kind = self._last_increment, o.predictor
         if kind == "secant" and self._pairs.committed is not None:
             D = self._pairs.along_committed(self.model.tangent)
             K, lift = asm.stiffness(self.geom, D if self._floor is None else D + self._floor,
@@ -70,7 +66,7 @@ class Predictors:
                                     p_end, prescribed)
             du[free] = self._solve(K, R[free] - lift)
         nonml, trusted = None, None
-        if seed is None and self.learned_on:
+        if self.learned_on:
             nonml = asm.gradient(self.geom, du.reshape(-1, 3))
             du, trusted = self._learned_first(du, prescribed, x_load, p_end, R)
         if o.perturbation:

@@ -101,7 +101,6 @@ class Outcome:
     force_hist: list
     reason: str = ""        # why it failed, or "stagnation" for a noise-band exit
     ref: float = 0.0        # the force scale of the last trial's residual
-    best: TrialState | None = None   # a failed attempt's best iterate (lowest rf)
 
 
 

@@ -1,7 +1,6 @@
 """The step loop (mixed into :class:`~coupled.fem.newton.Solver`): one load increment at a
 time, each tried from the committed state and, when an attempt fails, retried at half the size
-(step cutting, ``max_cuts``, ``min_step_fraction``); a stalled attempt's best iterate may seed
-the cut (``stall_cut``)."""
+(step cutting, ``max_cuts``, ``min_step_fraction``)."""
 from __future__ import annotations
 
 import time
@@ -25,18 +24,14 @@ class StepLoop:
         step = self.step_count + 1
         p_target = self.pressure if inc.pressure is None else float(inc.pressure)
         remaining, size, cuts, substep = 1.0, 1.0, 0, 0
-        seed = None   # stall_cut: the failed attempt's best iterate, for the cut sub-step
         t0 = time.perf_counter()
         while remaining > 1e-12:
             f = min(size, remaining)
             p_end = self.pressure + (f / remaining) * (p_target - self.pressure)
-            # stall_cut stops a stalled attempt only while a cut is left after it
-            self._may_stop = cuts < o.max_cuts and 0.5 * f >= o.min_step_fraction
             try:
-                tr = self._attempt(f * inc.top_uz, p_end, step, substep, f, seed)
+                tr = self._attempt(f * inc.top_uz, p_end, step, substep, f)
             except FEMError as err:
                 self._failed_rounds += self._attempt_rounds
-                seed = getattr(err, "seed", None) if o.stall_cut else None
                 cuts += 1
                 size = 0.5 * f
                 if cuts > o.max_cuts or size < o.min_step_fraction:
@@ -48,7 +43,6 @@ class StepLoop:
                     err.step = step
                     raise err
                 continue
-            seed = None
             rec = self._commit(tr, step, substep, f, cuts, t0)
             t0 = time.perf_counter()
             remaining -= f

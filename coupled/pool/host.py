@@ -59,39 +59,33 @@ def state_file(folder, gauss_point: int) -> Path:
     return Path(folder) / f"gp{gauss_point:06d}.yade"
 
 
-def trial_payload(increments: dict, scale: float, rate: float = 1.0,
-                  incremental: bool = False) -> tuple:
-    """A trial round's payload for one shard: (increments, scale), and how a cheap round of
-    the solver asks it when it does: the DEM rate (rate × rve.steps_per_strain) and whether
-    a correction from the point's previous trial state may answer it (two-pass rounds)."""
-    if rate == 1.0 and not incremental:
-        return (increments, scale)
-    return (increments, scale, float(rate), bool(incremental))
+def trial_payload(increments: dict, scale: float, rate: float = 1.0) -> tuple:
+    """A trial round's payload for one shard: (increments, scale), and the DEM rate (rate ×
+    rve.steps_per_strain) when a cheap round of the solver asks it."""
+    return (increments, scale) if rate == 1.0 else (increments, scale, float(rate))
 
 
-def trial_mode(payload) -> tuple[float, bool]:
-    """(the DEM rate, corrections asked) of a trial payload; (1, False): a straight round."""
-    return ((float(payload[2]), bool(payload[3] if len(payload) > 3 else False))
-            if len(payload) > 2 else (1.0, False))
+def payload_rate(payload) -> float:
+    """The DEM rate of a trial payload (1: a straight round at the scene's rate)."""
+    return float(payload[2]) if len(payload) > 2 else 1.0
 
 
-def trial_action(prev, prev_rate: float, prev_path: bool, g, scale: float, rate: float,
-                 incremental: bool, options: RVEOptions) -> str:
+def trial_action(prev, prev_rate: float, g, scale: float, rate: float,
+                 options: RVEOptions) -> str:
     """How a point answers a trial ∇Δu = g (the host and the fork snapshot decide alike):
     'first' (its first trial of the step, from the committed state), 'repeat' (the same
-    trial again), 'correct' (the correction from its previous trial's state) or 'restore'
-    (back to the start of the step, then g). Corrections answer where rve.update =
-    'incremental' or the round asks them, at the same rate and for a correction at most
-    restore_ratio·scale (a cut step restores). A straight round never repeats a state
-    reached by corrections (``prev_path``): it restores, and so does a change of rate (a
-    path mixing rates is a straight solve at neither)."""
+    trial at the same rate again), 'correct' (the correction from its previous trial's
+    state) or 'restore' (back to the start of the step, then g). Corrections answer where
+    rve.update = 'incremental', at the same rate and for a correction at most
+    restore_ratio·scale (a cut step restores); a change of rate restores (a path mixing
+    rates is a straight solve at neither)."""
     if prev is None:
         return "first"
-    corrections = options.update == "incremental" or incremental
     same_rate = rate == prev_rate
-    if same_rate and np.array_equal(g, prev) and (corrections or not prev_path):
+    if same_rate and np.array_equal(g, prev):
         return "repeat"
-    if corrections and same_rate and np.abs(g - prev).max() <= options.restore_ratio * scale:
+    if options.update == "incremental" and same_rate and \
+            np.abs(g - prev).max() <= options.restore_ratio * scale:
         return "correct"
     return "restore"
 
@@ -179,33 +173,23 @@ class RVEHost:
         """This process was just forked from the snapshot: every RVE is at the start of the
         step. The points of ``fresh`` are restored (their next trial solves anew; the fork,
         ``seconds``, was their restore and is shared among them); the other points of
-        ``applied`` (gauss point -> (the ∇Δu of its last trial this step, its DEM rate, the
-        increments and rates that reached it: :meth:`path_of`)) are brought back to that
-        trial's state by applying them again: the same operations from the same state, the
+        ``applied`` (gauss point -> (the ∇Δu of its last trial this step, its DEM rate)) are
+        solved again to that trial's state: the same operations from the same state, the
         same numbers bit for bit (DEM stepping this host counts, no DEM solve of a round)."""
         share = seconds / max(1, len(fresh))
-        for gp, (g, rate, steps) in applied.items():
+        for gp, (g, rate) in applied.items():
             self.applied[gp] = np.array(g, float)
             self.rates[gp] = rate
-            self.pending[gp] = list(steps)   # (its trial restores: the path only decides it)
+            self.pending[gp] = [(self.applied[gp], rate)]
             if gp in fresh:
                 self.at_start.add(gp)
                 self.extra_seconds[gp] = share
                 continue
             t0 = time.perf_counter()
-            rve = self.rves[gp]
-            for d, r in steps[:-1]:      # a trial reached by corrections: its whole path
-                rve.apply_increment(d, r)
-            t1 = time.perf_counter()
-            res = rve.solve(steps[-1][0], rate=steps[-1][1])
-            self.stepping += (t1 - t0) + res.step_seconds
+            res = self.rves[gp].solve(g, rate=rate)
+            self.stepping += res.step_seconds
             self.last[gp] = TrialResult(res.stress, res.tangent, res.dem_steps,
                                         time.perf_counter() - t0, res.step_seconds, self.worker)
-
-    def path_of(self, points) -> dict:
-        """The increments (and their DEM rates) that took each point to its last trial this
-        step: one straight solve, or a solve and the corrections after it."""
-        return {gp: list(self.pending[gp]) for gp in points}
 
     def cmd_save(self, folder) -> dict:
         for gp, rve in self.rves.items():
@@ -247,17 +231,15 @@ class RVEHost:
         only every ``checkpoint_every`` commits (each costs as much as ~80 DEM steps); a
         restore replays the committed increments since it.
 
-        A cheap round of the solver (:func:`trial_payload`) runs at rate × steps_per_strain,
-        and may ask for corrections from the previous trial's state (two-pass rounds) under
-        update = 'restore' too; :func:`trial_action` decides each point's answer.
+        A cheap round of the solver (:func:`trial_payload`) runs at rate × steps_per_strain;
+        :func:`trial_action` decides each point's answer.
         """
         increments, scale = payload[:2]
-        rate, incremental = trial_mode(payload)
+        rate = payload_rate(payload)
         out = {}
         for gp, g in increments.items():
             rve, prev = self.rves[gp], self.applied[gp]
-            action = trial_action(prev, self.rates[gp], len(self.pending[gp]) > 1, g, scale,
-                                  rate, incremental, self.options)
+            action = trial_action(prev, self.rates[gp], g, scale, rate, self.options)
             if action == "repeat":
                 last = self.last[gp]             # the same trial again: nothing to do
                 out[gp] = TrialResult(last.stress, last.tangent, 0, 0.0, 0.0, self.worker,

@@ -115,10 +115,9 @@ class ResidentTransport:
         return self.dispatch.round("load", [(self.options, self._shard(s))
                                             for s in self.dispatch.shards])
 
-    def trial(self, increments: dict, scale: float, rate: float = 1.0,
-              incremental: bool = False) -> dict:
+    def trial(self, increments: dict, scale: float, rate: float = 1.0) -> dict:
         payloads = [trial_payload({int(g): increments[g] for g in s if int(g) in increments},
-                                  scale, rate, incremental) for s in self.dispatch.shards]
+                                  scale, rate) for s in self.dispatch.shards]
         res = self.dispatch.round("trial", payloads)
         self.journal.append(("trial", payloads))
         return res
@@ -172,9 +171,8 @@ class SerializedTransport:
         self.blobs = {g: r.blob for g, r in res.items()}
         return {g: r.state for g, r in res.items()}
 
-    def trial(self, increments: dict, scale: float, rate: float = 1.0,
-              incremental: bool = False) -> dict:
-        # every solve starts from the committed scene: corrections are not possible here
+    def trial(self, increments: dict, scale: float, rate: float = 1.0) -> dict:
+        # every solve starts from the committed scene
         res = self._solve(increments, self.blobs, rate=rate)
         self.pending = {g: r.blob for g, r in res.items()}
         return {g: r.result for g, r in res.items()}
@@ -245,20 +243,17 @@ class RVEPool(Material):
         """Every point's response to its ∇Δu."""
         return self.cheap_trial(grad_du)
 
-    def cheap_trial(self, grad_du: np.ndarray, rate: float = 1.0,
-                    incremental: bool = False) -> Response:
+    def cheap_trial(self, grad_du: np.ndarray, rate: float = 1.0) -> Response:
         """Every point's response to its ∇Δu at rate × rve.steps_per_strain DEM steps per
-        unit strain, answered by the correction from the point's previous trial state where
-        ``incremental`` (and the correction is small: coupled.pool.host.trial_action). A
-        trial at another rate than the point's last restores, and a straight one (``trial``)
-        never repeats a state reached by corrections: the next ``trial`` is a straight
-        solve from the start of the step (update = 'restore')."""
+        unit strain. A trial at another rate than the point's last restores
+        (coupled.pool.host.trial_action): under update = 'restore' the next ``trial`` is a
+        straight solve from the start of the step."""
         grad_du = np.asarray(grad_du, float)
         n = self.n_points
         if grad_du.shape != (n, 3, 3):
             raise ValueError(f"grad_du must have shape ({n}, 3, 3), got {grad_du.shape}")
         scale = float(np.abs(grad_du).max())  # a cut step shrinks it: then restore
-        res = self.transport.trial({g: grad_du[g] for g in range(n)}, scale, rate, incremental)
+        res = self.transport.trial({g: grad_du[g] for g in range(n)}, scale, rate)
         self.timing.count(res.values())
         stress, tangent = self._stress.copy(), self._tangent.copy()
         for g, r in res.items():

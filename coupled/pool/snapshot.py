@@ -48,7 +48,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .host import RVEHost, trial_action, trial_mode
+from .host import RVEHost, payload_rate, trial_action
 
 _PR_SET_PDEATHSIG, _PR_SET_CHILD_SUBREAPER, _PR_GET_CHILD_SUBREAPER = 1, 36, 37
 _libc = None
@@ -270,19 +270,18 @@ def _send(conn: Connection, msg) -> None:
 class Snapshot:
     """One process of the fork scheme: the snapshot (``down is None``) or a trial child.
 
-    The snapshot keeps ``applied``: the ∇Δu, DEM rate and path (the increments that reached
-    it, :meth:`RVEHost.path_of`) of every point its trial child has solved this step. A round
-    whose points all continue (repetitions, or corrections a two-pass round asks for) goes to
-    the same child; one that restarts points forks a new child from the committed state: the
-    points it restarts are solved anew, the others of ``applied`` are taken along their paths
-    to their trial state again (the same operations from the same state: the same numbers),
-    see :meth:`RVEHost.start_from_snapshot`.
+    The snapshot keeps ``applied``: the ∇Δu and DEM rate of every point its trial child has
+    solved this step. A round whose points all repeat their last trial goes to the same
+    child; one that restarts points forks a new child from the committed state: the points
+    it restarts are solved anew, the others of ``applied`` are solved again to their trial
+    state (the same operations from the same state: the same numbers), see
+    :meth:`RVEHost.start_from_snapshot`.
     """
 
     def __init__(self, up: Connection, relay: int, worker: int):
         self.up, self.relay = up, relay
         self.host = RVEHost(worker, snapshots=True)
-        self.applied: dict[int, tuple[np.ndarray, float, list]] = {}
+        self.applied: dict[int, tuple[np.ndarray, float]] = {}
         self.child = None          # snapshot: (pid, connection) of its trial child
         self.down = None           # trial child: its connection to the snapshot
         self.pending = None        # trial child: the round it was forked for
@@ -382,11 +381,10 @@ class Snapshot:
 
     def _round(self, payload) -> None:
         increments, scale = payload[:2]
-        rate, incremental = trial_mode(payload)
+        rate = payload_rate(payload)
         # the points this round restarts (as the host decides: coupled.pool.host.trial_action)
         fresh = {gp for gp, g in increments.items() if gp in self.applied and trial_action(
-            self.applied[gp][0], self.applied[gp][1], len(self.applied[gp][2]) > 1, g, scale,
-            rate, incremental, self.host.options) == "restore"}
+            *self.applied[gp], g, scale, rate, self.host.options) == "restore"}
         reply = None
         for attempt in range(2):      # a child that died is forked again, once
             msg = ("trial", payload)
@@ -400,10 +398,9 @@ class Snapshot:
                 break
         if reply is None:
             return self._reply("error", "the trial child died twice in one round", 0.0)
-        status, value, stepping, restores, paths = reply
+        status, value, stepping, restores = reply
         if status == "ok":
-            self.applied.update({gp: (np.array(g, float), rate, paths[gp])
-                                 for gp, g in increments.items()})
+            self.applied.update({gp: (np.array(g, float), rate) for gp, g in increments.items()})
             self.host.restores = restores
         else:                          # its state is unknown: the next round forks afresh
             self._discard()
@@ -449,8 +446,7 @@ class Snapshot:
             if cmd == "promote":
                 _send(self.down, ("error", value))
                 os._exit(1)
-        paths = self.host.path_of(payload[0]) if cmd == "trial" and status == "ok" else {}
-        _send(self.down, (status, value, self.host.stepping - s0, self.host.restores, paths))
+        _send(self.down, (status, value, self.host.stepping - s0, self.host.restores))
 
     def _promoted(self, diagnose, s0: float) -> None:
         """Commit: this child becomes the snapshot; its snapshot exits on the answer."""
