@@ -60,10 +60,9 @@ import numpy as np
 
 from coupled.scene import RETIRED, load_scene
 from studies.cli import parse_overrides, first_steps, packing_provider
-from studies.compare import ratio_text
 from studies.ensemble import (BY_NAME, Ensemble, cost_lines, divergence_line, judge,
                               leave_one_out, median_range, member_name, member_overrides,
-                              run_cost, run_members, run_one,
+                              ratio_text, run_cost, run_members, run_one,
                               tolerance_table, verdict_table)
 
 TODAY = {"rve.update": "restore", "parallel.transport": "resident", "solver.secant": False,

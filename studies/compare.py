@@ -31,6 +31,7 @@ from coupled.errors import UserError
 from coupled.run_folder import AtomicFolder, check_new_output, require_run
 from data_schema import read_records
 
+from .ensemble import ratio_text
 from .plotting import figure, save
 
 
@@ -170,17 +171,6 @@ def judge_against(candidate, folder) -> Judged:
 COSTS = {"rounds_per_step": "Newton rounds per load step", "dem_steps": "DEM steps",
          "cut_steps": "cut steps", "solve_equivalents_per_step": "full-solve equivalents per step",
          "solve_equivalents": "DEM steps per committed solve's"}
-
-
-def ratio_text(cost: dict, key: str) -> str:
-    """A cost ratio to the members' median with its spread (to their largest and smallest
-    value): ``0.91 (0.86–1.02)``; '–' when the median is 0 (no ratio)."""
-    c = cost.get(key)
-    if not c:
-        return "–"
-    spread = "" if c["low"] is None or c["high"] is None else \
-        f" ({c['low']:.2f}–{c['high']:.2f})"
-    return f"{c['ratio']:.2f}{spread}"
 
 
 def cost_line(cost: dict) -> str:

@@ -423,14 +423,22 @@ def run_cost(folder, quantities: RunQuantities | None = None) -> dict:
 def solve_equivalents_of_log(folder) -> float | None:
     """The run's DEM steps over those of its committed solves (each a straight solve of its
     committed increment: the floor of one solve per point and step), from its RVE log — so
-    runs of any code version compare (None without a log or without DEM)."""
+    runs of any code version compare (None without a log, without DEM, or for incremental
+    updates)."""
     from data_schema import read_records
     log = Path(folder) / "rve_log.h5"
-    if not log.exists():
-        return None
+    if not log.exists() or _update_of(folder) == "incremental":
+        return None   # incremental commits are corrections, not straight solves: no floor
     rec = read_records(log, ["committed", "dem_steps"])
     straight = float(np.sum(rec["dem_steps"][rec["committed"].astype(bool)]))
     return float(np.sum(rec["dem_steps"])) / straight if straight else None
+
+
+def _update_of(folder) -> str | None:
+    """The run's ``rve.update`` as its stored scene.toml says (None without one)."""
+    import tomllib
+    f = Path(folder) / "scene.toml"
+    return tomllib.loads(f.read_text()).get("rve", {}).get("update") if f.exists() else None
 
 
 # ------------------------------------------------------------------------------ verdict
@@ -495,12 +503,13 @@ def judge(candidate, ens: Ensemble, quantities: RunQuantities | None = None) -> 
 
 
 def cost_ratio(cost: dict, ens: Ensemble) -> dict:
-    """The candidate's cost over the members' median, and over their max and min (its spread)."""
+    """The candidate's cost over the members' median, and over their max and min (its
+    spread); where the members' median is 0 (cut steps, often) only the value."""
     out = {}
     for key, m in ens.cost_summary().items():
-        if cost.get(key) is None or not m["median"]:
+        if cost.get(key) is None:
             continue
-        out[key] = {"value": cost[key], "ratio": cost[key] / m["median"],
+        out[key] = {"value": cost[key], "ratio": cost[key] / m["median"] if m["median"] else None,
                     "low": cost[key] / m["max"] if m["max"] else None,
                     "high": cost[key] / m["min"] if m["min"] else None}
     return out
@@ -547,14 +556,32 @@ def cost_lines(ens: Ensemble) -> list[str]:
     return out
 
 
+def ratio_text(cost: dict, key: str) -> str:
+    """A cost ratio to the members' median with its spread (to their largest and smallest
+    value): ``0.91 (0.86–1.02)``; '–' when the median is 0 (no ratio)."""
+    c = cost.get(key)
+    if not c or c["ratio"] is None:
+        return "–"
+    spread = "" if c["low"] is None or c["high"] is None else \
+        f" ({c['low']:.2f}–{c['high']:.2f})"
+    return f"{c['ratio']:.2f}{spread}"
+
+
 def verdict_table(named: list[tuple[str, Verdict]]) -> list[str]:
-    rows = ["| run | verdict | worst quantity | distance (× tolerance) | rounds / step vs median |",
-            "|---|---|---|---|---|"]
+    """One row per judged run: the verdict, its worst quantity, and its cost (rounds per
+    load step, DEM steps and full-solve equivalents as ratios to the members' median with
+    the range over the members, cut steps)."""
+    rows = ["| run | verdict | worst quantity | distance (× tolerance) | rounds / step | "
+            "vs median | DEM steps vs median | full-solve equivalents vs median | cut steps |",
+            "|---|---|---|---|---|---|---|---|---|"]
     for name, v in named:
-        c = v.cost.get("rounds_per_step")
-        ratio = (f"{c['ratio']:.2f} ({c['low']:.2f}–{c['high']:.2f})" if c else "")
+        r, cut = v.cost.get("rounds_per_step"), v.cost.get("cut_steps")
+        rounds = f"{r['value']:.1f}" if r else "–"
         rows.append(f"| {name} | {'PASS' if v.passed else 'FAIL'} | {BY_NAME[v.worst].label} | "
-                    f"{v.distance:.2f} | {ratio} |")
+                    f"{v.distance:.2f} | {rounds} | "
+                    f"{ratio_text(v.cost, 'rounds_per_step')} | {ratio_text(v.cost, 'dem_steps')} | "
+                    f"{ratio_text(v.cost, 'solve_equivalents')} | "
+                    f"{cut['value'] if cut else '–'} |")
     return rows
 
 

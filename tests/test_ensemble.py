@@ -9,6 +9,7 @@ chaos (linear elastic) is refused.
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -135,6 +136,11 @@ def test_real_members_diverge_and_the_left_and_kept_out_pass(real):
     changed = {a for k in (1, 2) for a, b in zip(scenes[0], scenes[k]) if a != b}
     assert changed and all(line.startswith("perturbation") for line in changed), changed
     assert "false fails: 0 of 5" in out, out
+    # every verdict row carries its cost against the members' median, with their range
+    row = next(line for line in out.splitlines() if line.startswith("| member-04 (kept out)"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert len(cells) == 9 and float(cells[4]) > 0, row
+    assert all(re.fullmatch(r"\d+\.\d\d \(\d+\.\d\d–\d+\.\d\d\)", c) for c in cells[5:8]), row
 
 
 @pytest.mark.slow
