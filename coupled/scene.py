@@ -274,6 +274,23 @@ SECTIONS: dict[str, list[Key]] = {
 }
 
 
+# what a reader of docs/scenes.md needs before a section's table
+SECTION_NOTES: dict[str, str] = {
+    "solver": (
+        "The defaults are the reference scheme's settings, chosen by the ensemble verdict "
+        "(docs/ensemble.md; numbers in docs/results.md). A setting replaces a default only "
+        "when it passes the verdict on every judged scene (the small default scene, plane "
+        "strain 1 × 1 × 2 with packing seed 3, the benchmark scene's first 10 steps) and costs "
+        "fewer DEM steps than every ensemble member on each of them: a single run inside the "
+        "members' spread is a draw, not a saving. Measured on the two small scenes: nothing "
+        "cheaper passes on both. rtol_force 0.05 and 0.1 fail on both (the curve up to the "
+        "peak 2–47 % of the peak too stiff), the noise-aware acceptance fails on the default "
+        "scene (1.35 × T), the secant Newton matrix and the rate correction on plane strain "
+        "(2.9 and 1.8 × T); Anderson depth 3 passes on both at 0.73× and 0.96× the members' "
+        "median DEM steps, the second inside their range (0.92–1.09), so the depth stays 4."),
+}
+
+
 class Retired(NamedTuple):
     """A scene key that was measured and deleted. A document may still give it at
     ``value``, its old default (what every run did without it: stored scenes of old runs
@@ -786,8 +803,8 @@ def reference_markdown() -> str:
            "range are refused before any DEM runs, with a message naming `[section].key`, "
            "what is allowed and what was given.", ""]
     for sec, keys in SECTIONS.items():
-        out += [f"## [{sec}]", "", "| key | type | default | allowed | meaning |",
-                "|---|---|---|---|---|"]
+        out += [f"## [{sec}]", ""] + ([SECTION_NOTES[sec], ""] if sec in SECTION_NOTES else [])
+        out += ["| key | type | default | allowed | meaning |", "|---|---|---|---|---|"]
         out += [f"| `{k.name}` | {k.kind} | `{_toml_value(k.default)}` | {_allowed(k)} | "
                 f"{_cell(k.doc)} |" for k in keys]
         out.append("")
