@@ -275,6 +275,7 @@ class Run:
         wall = time.perf_counter() - self.t_start
         recs = self.solver.records
         st = self.model.stats()
+        work = self._work_until_now()
         log_s = self.solve_log.seconds if self.solve_log else 0.0
         fem = max(0.0, t_solver - self._pool_in_solver - log_s)
         steps = {}   # load step -> its committed sub-steps (completed steps only)
@@ -290,8 +291,9 @@ class Run:
             "steps": self.scene.load_steps,
             "committed_substeps": len(recs),
             "wall_seconds": wall,
-            "dem_solves": st.solves,
-            "dem_steps": st.dem_steps,
+            # the whole run's DEM work, before a resume too (the seconds are this process's)
+            "dem_solves": work["solves"],
+            "dem_steps": work["dem_steps"],
             "newton_iterations": [r.iterations for r in recs],
             "newton_residuals": [[float(f) for f in r.force_residuals] for r in recs],
             "trials_total": self.solver.trials_total,
@@ -305,7 +307,8 @@ class Run:
                                                for v in steps.values()],
             "cheap_rounds": sum(r.cheap_rounds for r in recs),
             "confirm_residuals": [[float(f) for f in r.confirm_residuals] for r in recs],
-            "restores": st.restores,
+            "restores": work["restores"],
+            "resumed_after_step": self.first_step - 1 if self.resume else None,
             "first_iterate": self._first_iterate_summary(recs),
             "predictor": None if self.solver.newton_matrix is None else {
                 "model": self.solver.newton_matrix.path,
@@ -338,7 +341,8 @@ class Run:
         with writing(tmp / "state.npz"):
             np.savez(tmp / "state.npz", **self.solver.state(), stress=self.model.stress,
                      tangent=self.model.tangent,
-                     log_rows=self.solve_log.rows if self.solve_log else 0)
+                     log_rows=self.solve_log.rows if self.solve_log else 0,
+                     **{f"work_{k}": v for k, v in self._work_until_now().items()})
         self.outputs.save_state(tmp)
         old = self.out / "checkpoint.old"
         shutil.rmtree(old, ignore_errors=True)
@@ -348,6 +352,16 @@ class Run:
         shutil.rmtree(old, ignore_errors=True)
         # continue from the files just written, exactly as a resumed run will
         self.model.reload_states(self.ckpt / "rves")
+
+    def _work_before(self) -> dict:
+        """The DEM work committed before this process resumed the run (its checkpoint's;
+        zeros for a new run and for checkpoints of older code)."""
+        st = self.state0 or {}
+        return {k: int(st.get(f"work_{k}", 0)) for k in ("solves", "dem_steps", "restores")}
+
+    def _work_until_now(self) -> dict:
+        st, done = self.model.stats(), self._work_before()
+        return {k: getattr(st, k) + v for k, v in done.items()}
 
     def _load_checkpoint(self) -> dict:
         with np.load(self.ckpt / "state.npz") as z:

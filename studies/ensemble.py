@@ -403,35 +403,49 @@ def divergence(runs: list[RunQuantities]) -> list[float]:
 
 
 def run_cost(folder, quantities: RunQuantities | None = None) -> dict:
-    """What a run cost: Newton rounds per load step, DEM steps, cut steps, full-solve
-    equivalents per step (DEM steps over one straight solve's, when the run records it).
-    ``quantities``: the run's, if read already."""
+    """What a run cost: Newton rounds per load step, DEM steps and solves, cut steps,
+    full-solve equivalents per step (DEM steps over one straight solve's, when the run
+    records it). The DEM work is read from the RVE log where there is one: it holds every
+    solve of the committed path, also of a run resumed by code whose summary counted only
+    the work after the resume. ``quantities``: the run's, if read already."""
     s = json.loads((Path(folder) / "summary.json").read_text())
     q = quantities or read_quantities(folder)
     n = max(1, len(q.strain))
     steps = s.get("steps") or n
+    log = _log_work(folder)
     return {"rounds": s["trials_total"], "rounds_per_step": s["trials_total"] / n,
-            "dem_steps": s["dem_steps"], "dem_solves": s["dem_solves"],
+            "dem_steps": log["dem_steps"] if log else s["dem_steps"],
+            "dem_solves": log["dem_solves"] if log else s["dem_solves"],
             "worker_seconds": s["time_breakdown"]["dem"],
             "cut_steps": int(s["committed_substeps"] - n), "completed": bool(s["completed"]),
             "load_steps": int(steps),
             "solve_equivalents_per_step": s.get("solve_equivalents_per_step"),
-            "solve_equivalents": solve_equivalents_of_log(folder),
+            "solve_equivalents": log["solve_equivalents"] if log else None,
             "failed_attempt_rounds": s.get("failed_attempt_rounds")}
 
 
-def solve_equivalents_of_log(folder) -> float | None:
-    """The run's DEM steps over those of its committed solves (each a straight solve of its
-    committed increment: the floor of one solve per point and step), from its RVE log — so
-    runs of any code version compare (None without a log, without DEM, or for incremental
-    updates)."""
+def _log_work(folder) -> dict | None:
+    """The DEM work in a run's RVE log: its solves, their DEM steps, and those over the DEM
+    steps of its committed solves (each a straight solve of its committed increment: the
+    floor of one solve per point and step; None for incremental updates, whose commits are
+    corrections) — so runs of any code version compare. None without a log."""
     from data_schema import read_records
     log = Path(folder) / "rve_log.h5"
-    if not log.exists() or _update_of(folder) == "incremental":
-        return None   # incremental commits are corrections, not straight solves: no floor
+    if not log.exists():
+        return None
     rec = read_records(log, ["committed", "dem_steps"])
+    total = float(np.sum(rec["dem_steps"]))
     straight = float(np.sum(rec["dem_steps"][rec["committed"].astype(bool)]))
-    return float(np.sum(rec["dem_steps"])) / straight if straight else None
+    eq = total / straight if straight and _update_of(folder) != "incremental" else None
+    return {"dem_solves": int(len(rec["dem_steps"])), "dem_steps": int(total),
+            "solve_equivalents": eq}
+
+
+def solve_equivalents_of_log(folder) -> float | None:
+    """The run's DEM steps over those of its committed solves, from its RVE log (None
+    without a log, without DEM, or for incremental updates)."""
+    log = _log_work(folder)
+    return log["solve_equivalents"] if log else None
 
 
 def _update_of(folder) -> str | None:

@@ -354,8 +354,9 @@ def test_a_resumed_run_with_the_new_keys_equals_an_uninterrupted_one(tmp_path, p
         assert np.array_equal(a[k], b[k]), k
     sa, sb = (json.loads((d / "summary.json").read_text()) for d in (full, killed))
     for k in ("solve_equivalents", "newton_residuals", "confirm_residuals",
-              "failed_attempt_rounds", "cheap_rounds"):
+              "failed_attempt_rounds", "cheap_rounds", "dem_steps", "dem_solves", "restores"):
         assert sa[k] == sb[k], k
+    assert sb["resumed_after_step"] == 2 and sa["resumed_after_step"] is None
 
 
 def _packing60():
