@@ -361,7 +361,8 @@ class Run:
 
     def _work_until_now(self) -> dict:
         st, done = self.model.stats(), self._work_before()
-        return {k: getattr(st, k) + v for k, v in done.items()}
+        return {"solves": st.solves + done["solves"], "restores": st.restores + done["restores"],
+                "dem_steps": st.dem_steps + done["dem_steps"]}
 
     def _load_checkpoint(self) -> dict:
         with np.load(self.ckpt / "state.npz") as z:
