@@ -175,7 +175,9 @@ COSTS = {"rounds_per_step": "Newton rounds per load step", "dem_steps": "DEM ste
 
 def cost_line(cost: dict) -> str:
     """One line: the candidate's cost ratios to the members' median, with their spread."""
-    parts = [f"{COSTS[k]} {ratio_text(cost, k)}" for k in COSTS if k in cost]
+    # a cost whose members' median is 0 (cut steps, often) has no ratio to give
+    parts = [f"{COSTS[k]} {ratio_text(cost, k)}" for k in COSTS
+             if k in cost and cost[k]["ratio"] is not None]
     return ("cost / members' median (spread over the members): " + ", ".join(parts)
             if parts else "cost: no member median to compare with")
 

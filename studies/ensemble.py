@@ -449,10 +449,11 @@ def solve_equivalents_of_log(folder) -> float | None:
 
 
 def _update_of(folder) -> str | None:
-    """The run's ``rve.update`` as its stored scene.toml says (None without one)."""
+    """The run's ``rve.update`` as the scene it started with says (None without one)."""
     import tomllib
-    f = Path(folder) / "scene.toml"
-    return tomllib.loads(f.read_text()).get("rve", {}).get("update") if f.exists() else None
+    from coupled.run_folder import stored_scene
+    text = stored_scene(Path(folder))
+    return tomllib.loads(text).get("rve", {}).get("update") if text else None
 
 
 # ------------------------------------------------------------------------------ verdict
