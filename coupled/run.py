@@ -169,8 +169,14 @@ class Run:
     # -- progress
     def _progress(self, rec, n_steps, t_loop):
         el = time.perf_counter() - t_loop
-        done = rec.step - self.first_step + 1
-        eta = el / max(done, 1) * (n_steps - rec.step)
+        # by the strain left, not the steps left: at a fixed number of DEM steps per unit
+        # strain a step's work scales with its increment, and graded schedules start small
+        start, end = self._strain_span
+        now = abs(rec.axial_strain)
+        if end > start and now > start:
+            eta = el * max(end - now, 0.0) / (now - start)
+        else:
+            eta = el / max(rec.step - self.first_step + 1, 1) * (n_steps - rec.step)
         solves = self.model.stats().solves
         rate = f" | {solves / max(el, 1e-9):.1f} RVE solves/s" if solves else ""
         sub = f" (sub-step {rec.substep}, {rec.fraction:.3g})" if rec.fraction < 1 else ""
@@ -193,6 +199,8 @@ class Run:
                                    pressure=ld.confining, **sc.schedule)
         n_load = len(increments)     # == sc.load_steps
         self.first_step = self.solver.step_count + 1
+        travel = [abs(i.top_uz) / self.spec.height for i in increments]
+        self._strain_span = (sum(travel[:self.solver.step_count]), sum(travel))   # |ε_a|
         if not self.resume:
             self.outputs.initial(self.solver, self.model)
         t_loop = time.perf_counter()

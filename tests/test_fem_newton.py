@@ -188,7 +188,8 @@ def test_gravity_body_force_balance():
     spec = cube_mesh(elements=(2, 2, 3))
     rho = 2000.0
     mat = LinearElastic(50e6, 0.3, spec.n_elements * 8)
-    s = Solver(spec, mat, platen_bc(spec, density=rho), SolverOptions(**{**ANALYTIC, 'rtol_force': 1e-10}))
+    # 1e-9: a linear solve's round-off floor here is ~1e-10 (seen 1.3e-10 on one CPU)
+    s = Solver(spec, mat, platen_bc(spec, density=rho), SolverOptions(**{**ANALYTIC, 'rtol_force': 1e-9}))
     rec = s.solve_step(Increment(0.0))[-1]
     bot = np.unique(spec.facets["bottom"])
     r = (s.asm.internal_force(s.geom, s.stress) - s.f_body).reshape(-1, 3)
