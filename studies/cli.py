@@ -192,7 +192,7 @@ def _cmd_ensemble(args) -> int:
     _, lines = study(args.scene, args.out, members=args.members, extra=args.extra,
                      overrides=overrides, checks=args.checks, power=args.power,
                      variants=args.variants, realizations=args.realizations, only=args.only,
-                     perturbation=args.perturbation or PERTURBATION,
+                     perturbation=args.perturbation or PERTURBATION, archive=args.archive,
                      log=lambda m: print(m, flush=True))
     print("\n".join(lines))
     print(f"ensemble: {Path(args.out) / 'ensemble.json'}")
@@ -329,6 +329,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the members' relative first-iterate perturbation (default "
                    "studies.ensemble.PERTURBATION)")
     p.add_argument("--steps", type=int, default=0, help="only the first N load steps")
+    p.add_argument("--archive", metavar="DIR", default=None,
+                   help="a folder of run records (scene, summary, results.nc, the log's DEM "
+                   "work; ~0.2 MB a run): its finished runs seed --out, and each run's record "
+                   "is added as it finishes, so the study can be committed and resumed on "
+                   "another machine (studies/ensembles/)")
     p.add_argument("--set", action="append", default=[], metavar="section.key=value")
     p.set_defaults(func=_cmd_ensemble)
 

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 from dataclasses import asdict, dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -67,22 +68,26 @@ def member_name(k: int) -> str:
 
 
 def run_members(scene_path, out, ks, overrides: dict | None = None, log=print, provide=None,
-                prefix: str = "", size: float = PERTURBATION) -> dict[str, Path]:
+                prefix: str = "", size: float = PERTURBATION,
+                archive: Path | None = None) -> dict[str, Path]:
     """Run members ``ks`` of the scene into ``out/member-KK`` (a finished one is kept, an
-    interrupted one resumed from its checkpoint); {name: folder}."""
+    interrupted one resumed from its checkpoint); {name: folder}. ``archive``: the folder
+    each finished member's record is copied to (:func:`archive_run`)."""
     from coupled.scene import load_scene
     base = load_scene(scene_path, overrides or {})
     return {member_name(k): run_one(scene_path, out / member_name(k),
                                     {**(overrides or {}), **member_overrides(base, k, size)},
-                                    log=log, provide=provide, label=prefix + member_name(k))
+                                    log=log, provide=provide, label=prefix + member_name(k),
+                                    archive=archive and Path(archive) / member_name(k))
             for k in ks}
 
 
 def run_one(scene_path, folder: Path, overrides: dict, log=print, provide=None,
-            label: str = "", predictor=None) -> Path:
+            label: str = "", predictor=None, archive: Path | None = None) -> Path:
     """One run of the scene with ``overrides`` into ``folder``: kept when finished, resumed
     when it has a checkpoint of the same scene, else started. ``predictor``: a warm start's
-    model (coupled.run.run_scene)."""
+    model (coupled.run.run_scene); ``archive``: where its record goes once it is finished
+    (:func:`archive_run`)."""
     from coupled.run import run_scene
     from coupled.scene import load_scene
     from rve_sampling.packing import packing_provider
@@ -90,8 +95,10 @@ def run_one(scene_path, folder: Path, overrides: dict, log=print, provide=None,
     summary = folder / "summary.json"
     scene = load_scene(scene_path, overrides)
     same = _same_scene(folder, scene)
-    if same and summary.exists() and json.loads(summary.read_text()).get("completed"):
+    if same and _finished(folder):
         log(f"{label or folder.name}: finished, kept")
+        if archive:
+            archive_run(folder, archive)
         return folder
     resume = same and (folder / "checkpoint" / "state.npz").exists() and not summary.exists()
     log(f"{label or folder.name}: {'resuming' if resume else 'running'} "
@@ -105,7 +112,61 @@ def run_one(scene_path, folder: Path, overrides: dict, log=print, provide=None,
     if not s["completed"]:
         log(f"{label or folder.name}: did not complete ({s['failure']}); it is judged on the "
             "steps it has (a member must complete)")
+    elif archive:
+        archive_run(folder, archive)
     return folder
+
+
+RECORD = ("scene.toml", "run.json", "summary.json", "results.nc")
+"""What the verdict and the cost read of a finished run (results.nc holds its fields)."""
+LOG_WORK = "log_work.json"
+"""A run record's DEM work as its RVE log gave it (:func:`_log_work`), the log left out."""
+
+
+def archive_run(folder, dest) -> Path | None:
+    """A finished run's record copied to ``dest``: :data:`RECORD` and the DEM work of its RVE
+    log (:data:`LOG_WORK`) — ~0.1–0.3 MB, where the log and the checkpoints take 10–50 MB —
+    so an ensemble measured on one machine can be committed and judged against on another
+    (:func:`seed_from_archive`). None (nothing copied) for a run that did not complete."""
+    folder, dest = Path(folder), Path(dest)
+    if not _finished(folder):
+        return None
+    dest.mkdir(parents=True, exist_ok=True)
+    for name in RECORD:
+        if (folder / name).exists() and (folder / name).resolve() != (dest / name).resolve():
+            shutil.copy2(folder / name, dest / name)
+    work = _log_work(folder)
+    if work:
+        (dest / LOG_WORK).write_text(json.dumps(work, indent=1) + "\n")
+    return dest
+
+
+def seed_from_archive(archive, out, log=print) -> list[Path]:
+    """The archived run records missing from ``out`` copied into it, at the same relative
+    paths: the study then keeps them as finished runs (when they are of its scene: run_one
+    compares the stored scene) and runs only the rest. Returns the folders seeded."""
+    archive, out = Path(archive), Path(out)
+    seeded = []
+    for summary in sorted(archive.rglob("summary.json")):
+        rel = summary.parent.relative_to(archive)
+        target = out / rel
+        if (target / "summary.json").exists():
+            continue
+        target.mkdir(parents=True, exist_ok=True)
+        for f in summary.parent.iterdir():
+            if f.is_file():
+                shutil.copy2(f, target / f.name)
+        seeded.append(target)
+    if seeded:
+        log(f"{len(seeded)} finished run(s) taken from the archive {archive}: "
+            + ", ".join(str(p.relative_to(out)) for p in seeded))
+    return seeded
+
+
+def _finished(folder: Path) -> bool:
+    """The folder holds a run that completed its load steps (its summary says so)."""
+    summary = Path(folder) / "summary.json"
+    return summary.exists() and bool(json.loads(summary.read_text()).get("completed"))
 
 
 def _same_scene(folder: Path, scene) -> bool:
@@ -428,11 +489,13 @@ def _log_work(folder) -> dict | None:
     """The DEM work in a run's RVE log: its solves, their DEM steps, and those over the DEM
     steps of its committed solves (each a straight solve of its committed increment: the
     floor of one solve per point and step; None for incremental updates, whose commits are
-    corrections) — so runs of any code version compare. None without a log."""
+    corrections) — so runs of any code version compare. Without a log, an archived record's
+    :data:`LOG_WORK`; None without either."""
     from data_schema import read_records
     log = Path(folder) / "rve_log.h5"
     if not log.exists():
-        return None
+        kept = Path(folder) / LOG_WORK   # an archived record (archive_run)
+        return json.loads(kept.read_text()) if kept.exists() else None
     rec = read_records(log, ["committed", "dem_steps"])
     total = float(np.sum(rec["dem_steps"]))
     straight = float(np.sum(rec["dem_steps"][rec["committed"].astype(bool)]))
@@ -638,11 +701,14 @@ VARIANTS = {
 def study(scene_path, out, members: int = 6, extra: int = 2, overrides: dict | None = None,
           checks: bool = False, power: bool = False, variants: bool = False,
           realizations: int = 0, only: list[str] | None = None,
-          perturbation: float = PERTURBATION, log=print) -> tuple[Ensemble, list[str]]:
+          perturbation: float = PERTURBATION, archive=None,
+          log=print) -> tuple[Ensemble, list[str]]:
     """Members, kept-out members and the chosen candidates of a scene, run (resumably) into
     ``out``; the ensemble measured from the members; every candidate judged (``only``: of
-    the chosen tables' runs, these names). Returns the ensemble and the report's markdown
-    lines (also ``out/ensemble.md``)."""
+    the chosen tables' runs, these names). ``archive``: a folder of run records that seeds
+    ``out`` first and takes each run's record as it finishes (:func:`archive_run`), so the
+    study goes on across machines. Returns the ensemble and the report's markdown lines
+    (also ``out/ensemble.md``)."""
     from coupled.errors import UserError
     from coupled.scene import load_scene
     if members < MIN_MEMBERS:
@@ -657,12 +723,22 @@ def study(scene_path, out, members: int = 6, extra: int = 2, overrides: dict | N
     out.mkdir(parents=True, exist_ok=True)
     overrides = dict(overrides or {})
     base = load_scene(scene_path, overrides)
-    ran = run_members(scene_path, out, range(members), overrides, log=log, size=perturbation)
+    if archive:
+        seed_from_archive(archive, out, log=log)
+
+    def kept(*parts):
+        return archive and Path(archive).joinpath(*parts)
+
+    ran = run_members(scene_path, out, range(members), overrides, log=log, size=perturbation,
+                      archive=kept())
     ens = Ensemble.measure(scene_path, ran, overrides, perturbation)
     ens.save(out)
+    if archive:   # the archive is an ensemble folder itself: femxdem compare --ensemble ARCHIVE
+        ens.save(archive)
     judged = [(f"{n} (left out)", v) for n, v in leave_one_out(ens)]
     kept_out = run_members(scene_path, out / "kept_out", range(members, members + extra),
-                           overrides, log=log, prefix="kept-out ", size=perturbation)
+                           overrides, log=log, prefix="kept-out ", size=perturbation,
+                           archive=kept("kept_out"))
     candidates = [(f"{n} (kept out)", f) for n, f in kept_out.items()]
     ref = {**overrides, "rve.update": "restore"}
     for chosen, table, what in ((power, POWER, "power"), (checks, CHECKS, "check"),
@@ -671,16 +747,19 @@ def study(scene_path, out, members: int = 6, extra: int = 2, overrides: dict | N
             if only and name not in only:
                 continue
             f = run_one(scene_path, out / what / name, {**ref, **change(base)}, log=log,
-                        label=f"{what} {name}")
+                        label=f"{what} {name}", archive=kept(what, name))
             candidates.append((f"{name} ({what})", f))
     for k in range(1, realizations + 1):
         name = f"seed+{k}"
         f = run_one(scene_path, out / "realization" / name,
-                    {**ref, "rve.seed": base.rve.seed + k}, log=log, label=f"realization {name}")
+                    {**ref, "rve.seed": base.rve.seed + k}, log=log, label=f"realization {name}",
+                    archive=kept("realization", name))
         candidates.append((f"{name} (other packing: physics scatter)", f))
     judged += [(n, judge(f, ens)) for n, f in candidates]
     lines = report_lines(ens, judged)
     (out / "ensemble.md").write_text("\n".join(lines) + "\n")
+    if archive:
+        shutil.copy2(out / "ensemble.md", Path(archive) / "ensemble.md")
     return ens, lines
 
 

@@ -156,6 +156,28 @@ def test_a_physics_change_fails_with_exit_1(real):
     assert r.stdout.startswith("PASS"), r.stdout
 
 
+@pytest.mark.slow
+def test_an_archived_ensemble_is_judged_on_another_machine_without_dem(real):
+    """The study's runs archived as records (no RVE log, no checkpoint) seed an empty folder:
+    nothing runs again, and the report (tolerances, verdicts, costs) is the same; the archive
+    is an ensemble folder for compare."""
+    from conftest import femx
+    d, _ = real
+    femx("ensemble", d / "scene.toml", "--members", "4", "--extra", "1", "--out", d / "ens",
+         "--archive", d / "arch")
+    files = {p.relative_to(d / "arch").as_posix() for p in (d / "arch").rglob("*") if p.is_file()}
+    assert "member-03/log_work.json" in files and "kept_out/member-04/results.nc" in files
+    assert not any(f.endswith(("rve_log.h5", ".npz")) for f in files), files
+    r = femx("ensemble", d / "scene.toml", "--members", "4", "--extra", "1",
+             "--out", d / "elsewhere", "--archive", d / "arch")
+    assert "5 finished run(s) taken from the archive" in r.stdout, r.stdout
+    assert "running" not in r.stdout and "resuming" not in r.stdout, r.stdout
+    assert (d / "elsewhere" / "ensemble.md").read_text() == (d / "ens" / "ensemble.md").read_text()
+    r = femx("compare", d / "arch" / "member-00", d / "arch" / "kept_out" / "member-04",
+             "--ensemble", d / "arch", "--out", d / "cmp-arch")
+    assert r.stdout.startswith("PASS"), r.stdout
+
+
 LE = le_scene("le", 4, solver={"rtol_force": 1e-12},
               outputs={"every": 1, "figures": False, "vtk": False})
 
