@@ -298,6 +298,7 @@ class Run:
             "failure": failure,
             "steps": self.scene.load_steps,
             "committed_substeps": len(recs),
+            "cut_steps": len({r.step for r in recs if r.cuts}),
             "wall_seconds": wall,
             # the whole run's DEM work, before a resume too (the seconds are this process's)
             "dem_solves": work["solves"],
@@ -384,7 +385,8 @@ def solver_options(scene: Scene) -> SolverOptions:
     repeatable = scene.material.kind != "dem" or scene.rve.update == "restore"
     return SolverOptions(rtol_force=sv.rtol_force, rtol_disp=sv.rtol_disp,
                          criterion=sv.criterion, max_iter=sv.max_iterations,
-                         max_cuts=sv.max_cuts, anderson=sv.anderson, predictor=sv.predictor,
+                         max_cuts=sv.max_cuts, substeps=sv.substeps,
+                         anderson=sv.anderson, predictor=sv.predictor,
                          min_jacobian_ratio=sv.min_jacobian_ratio,
                          tangent_floor=sv.tangent_floor, secant=sv.secant,
                          secant_floor=sv.secant_floor, secant_mode=sv.secant_mode,

@@ -172,6 +172,9 @@ SECTIONS: dict[str, list[Key]] = {
             "solves of one attempt", lo=1, hi=200),
         Key("max_cuts", "int", _SOLVER.max_cuts, "halvings of a step that does not converge; <= 20 (a step "
             "halved 20 times is 1e-6 of itself)", lo=0, hi=20),
+        Key("substeps", "int", _SOLVER.substeps, "equal committed sub-steps each load step is "
+            "applied in (outputs and the ensemble's verdict read the load-step ends); <= 16, so "
+            "a sub-step can still be cut twice above 1/64 of its load step", lo=1, hi=16),
         Key("predictor", "str", _SOLVER.predictor, "first Newton iterate of a step: the previous "
             "step's increment scaled ('extrapolate'), the committed tangent ('tangent', as "
             "the authors), or one linear solve with every Gauss point's committed tangent "

@@ -319,7 +319,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--power", action="store_true", help="also judge physics changes it must "
                    "fail: confining -1/-2/-3/-5 %%, and the incremental scheme")
     p.add_argument("--variants", action="store_true", help="also judge the cheaper solver "
-                   "variants: secant along the iterate, noise-aware, both, rtol_force 0.05, 0.1")
+                   "variants: secant along the iterate, noise-aware, both, rtol_force 0.05, 0.1, "
+                   "every load step in 2 sub-steps")
     p.add_argument("--realizations", type=int, default=0,
                    help="also judge K other packing seeds (the physics scatter)")
     p.add_argument("--only", nargs="+", metavar="NAME", help="of the --checks, --power and "

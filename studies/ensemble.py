@@ -301,12 +301,15 @@ def deviations(run: RunQuantities, ref: Reference) -> dict[str, float]:
 
     def rms(x):
         return float(np.sqrt(np.mean(np.square(x)))) if len(x) else None
-    i = int(np.argmax(run.sigma_a))
+    # the peak as the members' is read: at the ensemble's strains, so a run with finer load
+    # steps is not credited with a maximum between them (same steps: its own points)
+    reached = ref.strain <= run.strain.max() + 1e-12
+    i = int(np.argmax(np.where(reached, sig, -np.inf)))
     out = {
         "sigma_a_pre": pc * rms((sig - ref.sigma_a)[pre]),
         "eps_v_pre": 100 * rms((ev - ref.eps_v)[pre]),
-        "peak": pc * (float(run.sigma_a[i]) - ref.peak),
-        "peak_strain": 100 * (float(run.strain[i]) - float(ref.strain[p])),
+        "peak": pc * (float(sig[i]) - ref.peak),
+        "peak_strain": 100 * (float(ref.strain[i]) - float(ref.strain[p])),
     }
     if len(ref.strain[post]):
         out["sigma_a_post"] = pc * rms((sig - ref.sigma_a)[post])
@@ -463,22 +466,25 @@ def divergence(runs: list[RunQuantities]) -> list[float]:
     return list(100 * sig.std(axis=0, ddof=1) / sig.mean(axis=0).max())
 
 
-def run_cost(folder, quantities: RunQuantities | None = None) -> dict:
+def run_cost(folder, quantities: RunQuantities | None = None,
+             per_steps: int | None = None) -> dict:
     """What a run cost: Newton rounds per load step, DEM steps and solves, cut steps,
     full-solve equivalents per step (DEM steps over one straight solve's, when the run
     records it). The DEM work is read from the RVE log where there is one: it holds every
     solve of the committed path, also of a run resumed by code whose summary counted only
-    the work after the resume. ``quantities``: the run's, if read already."""
+    the work after the resume. ``quantities``: the run's, if read already. ``per_steps``:
+    the load steps its rounds are counted over (a candidate with finer steps: the
+    ensemble's, so that its rounds per step compare with the members'; default its own)."""
     s = json.loads((Path(folder) / "summary.json").read_text())
     q = quantities or read_quantities(folder)
     n = max(1, len(q.strain))
     steps = s.get("steps") or n
     log = _log_work(folder)
-    return {"rounds": s["trials_total"], "rounds_per_step": s["trials_total"] / n,
+    return {"rounds": s["trials_total"], "rounds_per_step": s["trials_total"] / (per_steps or n),
             "dem_steps": log["dem_steps"] if log else s["dem_steps"],
             "dem_solves": log["dem_solves"] if log else s["dem_solves"],
             "worker_seconds": s["time_breakdown"]["dem"],
-            "cut_steps": int(s["committed_substeps"] - n), "completed": bool(s["completed"]),
+            "cut_steps": int(s.get("cut_steps", s["committed_substeps"] - n)), "completed": bool(s["completed"]),
             "load_steps": int(steps),
             "solve_equivalents_per_step": s.get("solve_equivalents_per_step"),
             "solve_equivalents": log["solve_equivalents"] if log else None,
@@ -576,8 +582,9 @@ def judge(candidate, ens: Ensemble, quantities: RunQuantities | None = None) -> 
                         "shorter than the ensemble's, or has no ε_q field at its last step)",
                         "judge a finished run of the ensemble's scene and outputs")
     worst = max(rows, key=lambda r: r["distance"])
+    per = min(len(ens.runs()[0].strain), len(cand.strain))
     return Verdict(all(r["distance"] <= 1 for r in rows), worst["name"], worst["distance"],
-                   rows, cost_ratio(run_cost(candidate, cand), ens))
+                   rows, cost_ratio(run_cost(candidate, cand, per), ens))
 
 
 def cost_ratio(cost: dict, ens: Ensemble) -> dict:
@@ -695,6 +702,10 @@ VARIANTS = {
     "noise-aware": lambda sc: {"solver.noise_every": 1},
     "secant-iterate+noise": lambda sc: {"solver.secant": True, "solver.secant_mode": "iterate",
                                         "solver.secant_floor": 0.05, "solver.noise_every": 1},
+    # every load step in two committed halves: a restore round's DEM steps scale with the
+    # increment, and a smaller increment needs fewer rounds (the bench members' cut steps: 3-4
+    # rounds per half against 6-12 per whole step)
+    "substeps-2": lambda sc: {"solver.substeps": 2 * sc.solver.substeps},
 }
 
 

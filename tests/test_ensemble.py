@@ -83,6 +83,24 @@ def test_too_few_members_and_a_run_that_stopped():
     assert rows[0]["name"] == "completed" and rows[0]["distance"] == np.inf
 
 
+def test_a_run_with_finer_load_steps_is_read_at_the_members_strains():
+    """A run whose load steps end at every member strain and between them is judged at the
+    members' strains: a maximum between their points moves neither its peak nor its strain
+    at the peak."""
+    rng = np.random.default_rng(4)
+    runs = [synthetic(rng) for _ in range(6)]
+    tol = E.tolerances(runs)
+    cand = synthetic(rng)
+    fine = np.column_stack([cand.strain - 0.001, cand.strain]).ravel()
+    sig = np.interp(fine, cand.strain, cand.sigma_a)
+    ev = np.interp(fine, cand.strain, cand.eps_v)
+    sig[0::2] += 5e4                                # a spike between every pair of ends
+    finer = E.RunQuantities("fine", fine, sig, ev, np.diff(np.r_[0.0, fine]), cand.eps_q, None)
+    same = {r["name"]: r["deviation"] for r in E.judge_quantities(cand, runs, tol)}
+    read = {r["name"]: r["deviation"] for r in E.judge_quantities(finer, runs, tol)}
+    assert read == pytest.approx(same, rel=1e-12, abs=1e-12)
+
+
 def test_members_are_the_scene_and_seeded_perturbations():
     assert E.member_overrides(None, 0)["solver.perturbation"] == 0.0
     a, b = E.member_overrides(None, 1), E.member_overrides(None, 2)

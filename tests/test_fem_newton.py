@@ -83,6 +83,27 @@ def test_step_cutting_rescues_large_increment():
     assert [r.cuts for r in recs] == sorted(r.cuts for r in recs)
 
 
+def test_substeps_commit_equal_parts_and_end_where_the_step_ends():
+    """solver.substeps = 3: each load step in three committed thirds, the last one completes
+    it; the state equals three steps of a third each (the same commits), and on a pressure
+    step the confining pressure is ramped linearly over them."""
+    spec = cube_mesh(elements=(2, 2, 3))
+    strict = dict(updated_geometry=True, rtol_force=1e-10, max_iter=30)
+    inc = Increment(-0.004 * spec.height, 1.2e5)
+    s = _solver(spec, substeps=3, **strict)
+    recs = s.solve_step(inc)
+    assert [r.fraction for r in recs] == pytest.approx([1 / 3] * 3)
+    assert [r.substep for r in recs] == [0, 1, 2] and [r.cuts for r in recs] == [0, 0, 0]
+    assert [r.completes_step for r in recs] == [False, False, True] and s.step_count == 1
+    assert [r.pressure for r in recs] == pytest.approx([1e5 + 2e4 * k / 3 for k in (1, 2, 3)])
+    assert s.top_uz == pytest.approx(inc.top_uz)
+    ref = _solver(spec, **strict)
+    for r in recs:
+        ref.solve_step(Increment(inc.top_uz / 3, r.pressure))
+    np.testing.assert_allclose(ref.u, s.u, rtol=0, atol=1e-12 * spec.height)
+    np.testing.assert_allclose(ref.stress, s.stress, rtol=1e-10)
+
+
 def test_inverted_element_is_reported_state_kept():
     spec = cube_mesh(elements=(2, 2, 2))
     mat = LinearElastic(50e6, 0.3, spec.n_elements * 8)

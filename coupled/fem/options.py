@@ -20,6 +20,10 @@ class SolverOptions:
     criterion: str = "force"      # force | disp | both | either
     max_iter: int = 12
     max_cuts: int = 4
+    # equal committed sub-steps a load step is applied in (cuts halve a sub-step further): a
+    # restore round's DEM steps scale with its increment, and a smaller increment's first
+    # iterate is closer, so fewer rounds reach the tolerance
+    substeps: int = 1
     min_step_fraction: float = 1.0 / 64
     updated_geometry: bool = True
     pressure_stiffness: bool = True   # follower-load stiffness in the Newton matrix

@@ -1,6 +1,6 @@
 """The step loop (mixed into :class:`~coupled.fem.newton.Solver`): one load increment at a
-time, each tried from the committed state and, when an attempt fails, retried at half the size
-(step cutting, ``max_cuts``, ``min_step_fraction``)."""
+time in ``substeps`` equal committed sub-steps, each tried from the committed state and, when
+an attempt fails, retried at half the size (step cutting, ``max_cuts``, ``min_step_fraction``)."""
 from __future__ import annotations
 
 import time
@@ -23,7 +23,7 @@ class StepLoop:
         o = self.opt
         step = self.step_count + 1
         p_target = self.pressure if inc.pressure is None else float(inc.pressure)
-        remaining, size, cuts, substep = 1.0, 1.0, 0, 0
+        remaining, size, cuts, substep = 1.0, 1.0 / o.substeps, 0, 0
         t0 = time.perf_counter()
         while remaining > 1e-12:
             f = min(size, remaining)
