@@ -174,7 +174,9 @@ SECTIONS: dict[str, list[Key]] = {
             "halved 20 times is 1e-6 of itself)", lo=0, hi=20),
         Key("substeps", "int", _SOLVER.substeps, "equal committed sub-steps each load step is "
             "applied in (outputs and the ensemble's verdict read the load-step ends); <= 16, so "
-            "a sub-step can still be cut twice above 1/64 of its load step", lo=1, hi=16),
+            "a sub-step can still be cut twice above 1/64 of its load step. 2 cost 0.45x the DEM "
+            "steps on the small default scene and FAIL its ensemble at 2.10x T (the pre-peak "
+            "curve 1-3.5 % of the peak higher): not a default", lo=1, hi=16),
         Key("predictor", "str", _SOLVER.predictor, "first Newton iterate of a step: the previous "
             "step's increment scaled ('extrapolate'), the committed tangent ('tangent', as "
             "the authors), or one linear solve with every Gauss point's committed tangent "
