@@ -29,7 +29,7 @@ from .fem.records import solve_equivalents
 from .outputs import RunOutputs
 from .log_hook import SolveLog
 from .pool import Assignment, RVEOptions, RVEPool, make_backend, state_file
-from .run_folder import RunFolder
+from .run_folder import RunFolder, source_version
 from .scene import Scene
 
 
@@ -109,6 +109,7 @@ class Run:
         # refuses another scene on resume, an existing run unless overwrite, an unwritable
         # folder; writes scene.toml and run.json for a new run only (coupled/run_folder.py)
         self.folder = RunFolder.prepare(self.out, scene, resume=resume, overwrite=overwrite)
+        self.code = source_version()
         self.ckpt = self.out / "checkpoint"
         self.spec = build_specimen(scene)
         self.bc = build_bc(scene, self.spec)
@@ -337,6 +338,7 @@ class Run:
             "peak_axial_stress": max((r.nominal_axial_stress for r in recs), default=0.0),
             "final_axial_strain": recs[-1].axial_strain if recs else 0.0,
             "host": socket.gethostname(),
+            "code": self.code,     # a resumed run: the code of its last part
             "workers": st.workers,
         }
 

@@ -24,6 +24,7 @@ import hashlib
 import json
 import os
 import shutil
+import subprocess
 import tempfile
 import tomllib
 from dataclasses import dataclass, field
@@ -196,6 +197,22 @@ def remove_run_files(path: Path) -> None:
             shutil.rmtree(p)
         elif p.exists() or p.is_symlink():
             p.unlink()
+
+
+def source_version() -> dict:
+    """The femxdem source a run was made with: the git commit of the checkout this package
+    is imported from and whether tracked files differ from it (None for both outside a git
+    checkout), so that two runs that differ can be told apart by their code."""
+    root = str(Path(__file__).resolve().parents[1])
+
+    def git(*args):
+        return subprocess.run(["git", "-C", root, *args], capture_output=True, text=True,
+                              timeout=30, check=True).stdout.strip()
+    try:
+        return {"commit": git("rev-parse", "HEAD"),
+                "dirty": bool(git("status", "--porcelain", "--untracked-files=no"))}
+    except (OSError, subprocess.SubprocessError):
+        return {"commit": None, "dirty": None}
 
 
 def _write_record(path: Path, text: str) -> None:

@@ -2,6 +2,7 @@
 identical numbers for any backend and worker count, resume after SIGKILL, a valid log."""
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import signal
@@ -75,6 +76,10 @@ def reference(tmp_path_factory, packing_cache):
 
 
 def test_results_and_outputs_of_a_run(reference):
+    code = json.loads((reference / "summary.json").read_text())["code"]
+    head = subprocess.run(["git", "-C", str(Path(__file__).parents[1]), "rev-parse", "HEAD"],
+                          capture_output=True, text=True)
+    assert code["commit"] == (head.stdout.strip() if head.returncode == 0 else None)
     r = results(reference)
     assert r["axial_strain"][-1] == pytest.approx(0.006)
     assert np.all(r["axial_stress"][1:] > 1.2e5)      # CTC loads the top beyond p0
@@ -92,7 +97,6 @@ def test_results_and_outputs_of_a_run(reference):
     # the run folder keeps the scene it ran, as the scene parser reads it back
     from coupled.scene import load_scene
     assert load_scene(reference / "scene.toml").to_toml() == (reference / "scene.toml").read_text()
-    import json
     s = json.loads((reference / "summary.json").read_text())
     assert s["completed"] and s["dem_solves"] > 0 and s["dem_steps"] > 0
     assert set(s["time_breakdown"]) >= {"dem", "fem", "transport", "logging", "other"}
