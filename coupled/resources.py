@@ -32,8 +32,13 @@ FEM_BYTES_PER_ELEMENT = 0.2e6
 
 # DEM steps per second of one RVE on one core (docs/dem.md "Benchmark", studies/bench_rve.py):
 # 9,140 for 300 particles, 1,829 for 1000; between and beyond, the power law through both.
+# (Machines here differ: the same benchmark gave 3,758 and 5,583 for 300 on 2026-12-18, -22.)
 DEM_STEPS_PER_SECOND_MEASURED = ((300, 9140.0), (1000, 1829.0))
-ROUNDS_PER_STEP = 6         # Newton iterations (pool rounds) of a load step, typical
+# Newton rounds (pool rounds) of a load step, failed attempts included: the restore
+# reference's measured median is 7.8 (small default scene), 10.4 (bench scene), 4.4 (plane
+# strain) per load step, and `make run` took 268 rounds for 23 steps (11.7: 8 steps fail
+# once at full size after the peak); 6 before gave 3.2 min for a run of 13 min here
+ROUNDS_PER_STEP = 10
 # update = "incremental": iterations after the first apply only their correction; measured
 # on `make run` (docs/results.md: 5.2e6 DEM steps over 50 steps x 128 RVEs at ns = 600) the
 # DEM steps of a load step are ~1.4 ns per RVE instead of ROUNDS_PER_STEP x ns.
