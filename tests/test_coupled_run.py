@@ -76,7 +76,9 @@ def reference(tmp_path_factory, packing_cache):
 
 
 def test_results_and_outputs_of_a_run(reference):
-    code = json.loads((reference / "summary.json").read_text())["code"]
+    summary = json.loads((reference / "summary.json").read_text())
+    assert summary["cut_steps"] == 1 and summary["committed_substeps"] == 4
+    code = summary["code"]
     head = subprocess.run(["git", "-C", str(Path(__file__).parents[1]), "rev-parse", "HEAD"],
                           capture_output=True, text=True)
     assert code["commit"] == (head.stdout.strip() if head.returncode == 0 else None)
