@@ -292,7 +292,10 @@ SECTION_NOTES: dict[str, str] = {
         "peak 2–47 % of the peak too stiff), the noise-aware acceptance fails on the default "
         "scene (1.35 × T), the secant Newton matrix and the rate correction on plane strain "
         "(2.9 and 1.8 × T); Anderson depth 3 passes on both at 0.73× and 0.96× the members' "
-        "median DEM steps, the second inside their range (0.92–1.09), so the depth stays 4."),
+        "median DEM steps, the second inside their range (0.92–1.09), so the depth stays 4. "
+        "Every load step in two committed halves (substeps = 2) costs 0.45× and 0.55× the "
+        "DEM steps and fails on both (2.10 and 2.26 × T, the curve before the peak). On the "
+        "benchmark scene no check costs less than the members (0.97–1.11×)."),
 }
 
 
