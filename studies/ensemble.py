@@ -302,9 +302,9 @@ def deviations(run: RunQuantities, ref: Reference) -> dict[str, float]:
     def rms(x):
         return float(np.sqrt(np.mean(np.square(x)))) if len(x) else None
     # the peak as the members' is read: at the ensemble's strains, so a run with finer load
-    # steps is not credited with a maximum between them (same steps: its own points)
-    reached = ref.strain <= run.strain.max() + 1e-12
-    i = int(np.argmax(np.where(reached, sig, -np.inf)))
+    # steps is not credited with a maximum between them (same steps: its own points; a run
+    # that stops short is not judged on its curves: judge_quantities)
+    i = int(np.argmax(sig))
     out = {
         "sigma_a_pre": pc * rms((sig - ref.sigma_a)[pre]),
         "eps_v_pre": 100 * rms((ev - ref.eps_v)[pre]),
@@ -484,7 +484,8 @@ def run_cost(folder, quantities: RunQuantities | None = None,
             "dem_steps": log["dem_steps"] if log else s["dem_steps"],
             "dem_solves": log["dem_solves"] if log else s["dem_solves"],
             "worker_seconds": s["time_breakdown"]["dem"],
-            "cut_steps": int(s.get("cut_steps", s["committed_substeps"] - n)), "completed": bool(s["completed"]),
+            "cut_steps": int(s.get("cut_steps", s["committed_substeps"] - n)),
+            "completed": bool(s["completed"]),
             "load_steps": int(steps),
             "solve_equivalents_per_step": s.get("solve_equivalents_per_step"),
             "solve_equivalents": log["solve_equivalents"] if log else None,
