@@ -388,6 +388,7 @@ def solver_options(scene: Scene) -> SolverOptions:
     return SolverOptions(rtol_force=sv.rtol_force, rtol_disp=sv.rtol_disp,
                          criterion=sv.criterion, max_iter=sv.max_iterations,
                          max_cuts=sv.max_cuts, substeps=sv.substeps,
+                         keep_cut=sv.keep_cut,
                          anderson=sv.anderson, predictor=sv.predictor,
                          min_jacobian_ratio=sv.min_jacobian_ratio,
                          tangent_floor=sv.tangent_floor, secant=sv.secant,

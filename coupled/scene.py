@@ -177,6 +177,10 @@ SECTIONS: dict[str, list[Key]] = {
             "a sub-step can still be cut twice above 1/64 of its load step. 2 cost 0.45x the DEM "
             "steps on the small default scene and FAIL its ensemble at 2.10x T (the pre-peak "
             "curve 1-3.5 % of the peak higher): not a default", lo=1, hi=16),
+        Key("keep_cut", "bool", _SOLVER.keep_cut, "after a step cut, the later load steps "
+            "start at the sub-step size the cut reached (for the rest of the run) instead of "
+            "failing at the whole step first; the committed sub-steps are straight solves as "
+            "ever, only failed attempts are saved"),
         Key("predictor", "str", _SOLVER.predictor, "first Newton iterate of a step: the previous "
             "step's increment scaled ('extrapolate'), the committed tangent ('tangent', as "
             "the authors), or one linear solve with every Gauss point's committed tangent "

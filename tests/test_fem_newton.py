@@ -83,6 +83,41 @@ def test_step_cutting_rescues_large_increment():
     assert [r.cuts for r in recs] == sorted(r.cuts for r in recs)
 
 
+def test_keep_cut_starts_later_steps_at_the_cut_size_and_survives_a_checkpoint():
+    """solver.keep_cut: the load step after a cut starts at the sub-step size the cut reached
+    (no failed attempt at the whole step); without it the whole step is tried first (here
+    it converges whole, from the extrapolated first iterate). The kept size is part of the committed state: a solver continued from a
+    checkpoint of it goes on exactly as the uninterrupted one."""
+    spec = cube_mesh(elements=(2, 2, 3))
+    big = Increment(-0.04 * spec.height, 1e5)
+    strict = dict(updated_geometry=False, rtol_force=1e-9, max_iter=6, max_cuts=6)
+    runs = {}
+    for keep in (False, True):
+        s = _solver(spec, keep_cut=keep, **strict)
+        first = s.solve_step(big)
+        second = s.solve_step(big)
+        runs[keep] = (s, first, second)
+        print("keep_cut", keep, [r.fraction for r in first], [r.fraction for r in second],
+              "cuts", [r.cuts for r in second], "failed rounds", [r.failed_rounds for r in second])
+    s, first, second = runs[True]
+    assert first[-1].cuts >= 1 and s.kept_fraction == pytest.approx(min(r.fraction for r in first))
+    assert [r.cuts for r in second] == [0] * len(second)
+    assert second[0].fraction == pytest.approx(s.kept_fraction)
+    assert sum(r.failed_rounds for r in second) == 0
+    _, _, plain = runs[False]
+    assert plain[0].fraction == 1.0 or plain[0].cuts >= 1
+    assert runs[False][0].kept_fraction == 1.0
+    # the kept size goes through the checkpoint: a resumed solver's next step is the same
+    mat = PressureDependentElastic(spec.n_elements * 8, initial_stress=-P0 * np.eye(3))
+    mat._stress, mat._tangent = s.model._stress.copy(), s.model._tangent.copy()
+    resumed = _solver(spec, mat, keep_cut=True, **strict)
+    resumed.load_state({k: np.asarray(v) for k, v in s.state().items()})
+    assert resumed.kept_fraction == s.kept_fraction < 1
+    a, b = s.solve_step(big), resumed.solve_step(big)
+    assert [r.fraction for r in a] == [r.fraction for r in b]
+    np.testing.assert_array_equal(resumed.u, s.u)
+
+
 def test_substeps_commit_equal_parts_and_end_where_the_step_ends():
     """solver.substeps = 3: each load step in three committed thirds, the last one completes
     it; the state equals three steps of a third each (the same commits), and on a pressure

@@ -132,6 +132,7 @@ class Solver(NewtonMatrices, Predictors, Residuals, Convergence, Checkpointing, 
         self.grad_acc = np.zeros((self.n_gauss, 3, 3))  # Σ ∇Δu over committed steps
         self.step_count = 0
         self.trials_total = 0
+        self.kept_fraction = 1.0   # sub-step size a cut left (solver.keep_cut), of a load step
         self.records: list[StepRecord] = []
         self._last_increment = None   # (Δu, platen Δu_z) of the last committed (sub)step
         self.x_geom = self.x0

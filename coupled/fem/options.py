@@ -24,6 +24,13 @@ class SolverOptions:
     # restore round's DEM steps scale with its increment, and a smaller increment's first
     # iterate is closer, so fewer rounds reach the tolerance
     substeps: int = 1
+    # a cut's sub-step size kept for the rest of the run (automatic incrementation, as
+    # implicit FE codes do, without growing back): a load step after a cut starts at the
+    # sub-step fraction the cut reached instead of failing at the whole step first. After
+    # the default scene's peak every load step from 2.6 % on failed whole and was then done
+    # in two halves (96 of 268 Newton rounds in failed attempts); the committed halves are
+    # the same, only the failed attempts go
+    keep_cut: bool = False
     min_step_fraction: float = 1.0 / 64
     updated_geometry: bool = True
     pressure_stiffness: bool = True   # follower-load stiffness in the Newton matrix

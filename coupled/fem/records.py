@@ -128,7 +128,7 @@ class Checkpointing:
         last = self._last_increment
         return dict(u=self.u, grad_acc=self.grad_acc, top_uz=self.top_uz, pressure=self.pressure,
                     step_count=self.step_count, trials_total=self.trials_total,
-                    x_geom=self.x_geom,
+                    kept_fraction=self.kept_fraction, x_geom=self.x_geom,
                     last_du=last[0] if last else np.zeros(0), last_dw=last[1] if last else 0.0,
                     tangent_floor=self._floor if self._floor is not None else np.zeros(0),
                     records=json.dumps([record_dict(r) for r in self.records]),
@@ -142,6 +142,7 @@ class Checkpointing:
         self.grad_acc = st["grad_acc"].copy()
         self.top_uz, self.pressure = float(st["top_uz"]), float(st["pressure"])
         self.step_count, self.trials_total = int(st["step_count"]), int(st["trials_total"])
+        self.kept_fraction = float(st["kept_fraction"]) if "kept_fraction" in st else 1.0
         if self.opt.updated_geometry:  # exactly the committed geometry, not x0 + u re-rounded
             self.x_geom = st["x_geom"].copy()
             self.geom = volume_geometry(self.x_geom[self.spec.conn], self.rule)

@@ -1,6 +1,7 @@
 """The step loop (mixed into :class:`~coupled.fem.newton.Solver`): one load increment at a
 time in ``substeps`` equal committed sub-steps, each tried from the committed state and, when
-an attempt fails, retried at half the size (step cutting, ``max_cuts``, ``min_step_fraction``)."""
+an attempt fails, retried at half the size (step cutting, ``max_cuts``, ``min_step_fraction``);
+with ``keep_cut`` the later load steps start at the size a cut reached."""
 from __future__ import annotations
 
 import time
@@ -23,7 +24,7 @@ class StepLoop:
         o = self.opt
         step = self.step_count + 1
         p_target = self.pressure if inc.pressure is None else float(inc.pressure)
-        remaining, size, cuts, substep = 1.0, 1.0 / o.substeps, 0, 0
+        remaining, size, cuts, substep = 1.0, min(1.0 / o.substeps, self.kept_fraction), 0, 0
         t0 = time.perf_counter()
         while remaining > 1e-12:
             f = min(size, remaining)
@@ -34,6 +35,8 @@ class StepLoop:
                 self._failed_rounds += self._attempt_rounds
                 cuts += 1
                 size = 0.5 * f
+                if o.keep_cut:   # the committed state (and its checkpoint) carries it on
+                    self.kept_fraction = min(self.kept_fraction, size)
                 if cuts > o.max_cuts or size < o.min_step_fraction:
                     last = (f"step {self.records[-1].step}" if self.records else "the initial state")
                     strain = -self.top_uz / self.height0 + 0.0
