@@ -188,11 +188,10 @@ class RunQuantities:
     eps_v: np.ndarray         # volumetric strain, compression +
     step_size: np.ndarray     # |Δε_a| of each load step
     eps_q: np.ndarray | None  # ε_q at the Gauss points, last step
-    band: dict | None         # fit_band of that field: angle_to_minor, width
+    band: dict | None         # band_geometry of that field: angle, width, their resolution
 
 
 def read_quantities(folder) -> RunQuantities:
-    from studies.report.analysis import fit_band
     from studies.report.runs import load_run
     run = load_run(folder)
     r = run.res
@@ -202,20 +201,35 @@ def read_quantities(folder) -> RunQuantities:
     eq, band = None, None
     if run.has_fields and run.field("eps_q") is not None and run.out_steps[-1] == step.max():
         eq = np.asarray(run.field("eps_q"), float)
-        fit = fit_band(run.gauss_xyz(0), eq, run.test)
-        lam = _band_thickness_variance(run.gauss_xyz(0), eq, fit)
-        band = {"angle": fit["angle_to_minor"], "width": math.sqrt(12 * lam)}
+        band = band_geometry(run.gauss_xyz(0), eq, run.test)
     return RunQuantities(str(folder), strain, np.asarray(r["axial_stress"])[ends],
                          np.asarray(r["volumetric_strain"])[ends],
                          np.diff(np.concatenate([[0.0], strain])), eq, band)
 
 
+def band_geometry(xyz, eps_q, test: str) -> dict:
+    """The band's angle to the minor principal stress and its width (fit_band on the last ε_q
+    field), and what one Gauss point more or less in the band changes them by
+    (``angle_step``, ``width_step``: half the difference between the fits to one point more
+    and one fewer): the resolution the mesh gives them."""
+    from studies.report.analysis import fit_band
+
+    def fitted(points=None):
+        fit = fit_band(xyz, eps_q, test, points=points)
+        lam = _band_thickness_variance(xyz, eps_q, fit)
+        return fit["n_points"], fit["angle_to_minor"], math.sqrt(12 * lam)
+    n, angle, width = fitted()
+    steps = (float("nan"), float("nan"))
+    if 5 <= n < len(eps_q):
+        (_, a0, w0), (_, a1, w1) = fitted(n - 1), fitted(n + 1)
+        steps = (abs(a1 - a0) / 2, abs(w1 - w0) / 2)
+    return {"angle": angle, "width": width, "angle_step": steps[0], "width_step": steps[1]}
+
+
 def _band_thickness_variance(xyz, eps_q, fit) -> float:
     """ε_q-weighted variance of the band points' distance to the fitted plane (a uniform slab
     of width w has w²/12)."""
-    sel = eps_q > fit["threshold"]
-    if sel.sum() < 3:       # the selection fit_band made the plane from
-        sel = eps_q >= fit["threshold"]
+    sel = fit["selected"]   # the points fit_band made the plane from
     if sel.sum() < 4:
         return float("nan")
     d = (xyz[sel] - fit["centre"]) @ fit["normal"]
@@ -328,9 +342,14 @@ def deviations(run: RunQuantities, ref: Reference) -> dict[str, float]:
 
 def resolution(name: str, runs: list[RunQuantities], ref: Reference) -> float:
     """The quantisation step of a quantity (0: continuous): the strain at the peak is known
-    to a load step; the band's angle and width to what one Gauss-point spacing changes."""
+    to a load step; the band's angle and width to what one Gauss point more or less in the
+    band changes (band_geometry; the members' mean)."""
     if name == "peak_strain":
         return 100 * float(runs[0].step_size[ref.peak_index])
+    if name in ("band_angle", "band_width"):
+        steps = [r.band[name.split("_")[1] + "_step"] for r in runs if r.band is not None]
+        steps = [x for x in steps if np.isfinite(x)]
+        return float(np.mean(steps)) if steps else 0.0
     return 0.0
 
 
@@ -707,6 +726,9 @@ VARIANTS = {
     # increment, and a smaller increment needs fewer rounds (the bench members' cut steps: 3-4
     # rounds per half against 6-12 per whole step)
     "substeps-2": lambda sc: {"solver.substeps": 2 * sc.solver.substeps},
+    # a cut's sub-step size kept for the later load steps: the same committed sub-steps
+    # after a cut, without the failed attempts at the whole step
+    "keep-cut": lambda sc: {"solver.keep_cut": True},
 }
 
 

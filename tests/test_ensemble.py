@@ -46,6 +46,34 @@ def test_the_bound_is_a_student_t_prediction_bound():
     assert tol["peak_strain"].sigma >= 0.2 / np.sqrt(12) - 1e-12
 
 
+def test_the_band_geometry_is_known_to_one_gauss_point_more_or_less():
+    """A planar band on a grid of points: band_geometry's resolution steps are half the change
+    between the fits to one point more and one fewer, and the members' mean step enters the
+    band's σ̂ as a quantisation (Δ²/12), so a band no run can resolve finer is not judged
+    finer than the mesh places it."""
+    from studies.report.analysis import fit_band
+    rng = np.random.default_rng(3)
+    g = np.stack(np.meshgrid(*[np.linspace(0, 1, 6)] * 2, np.linspace(0, 2, 10), indexing="ij"),
+                 -1).reshape(-1, 3)
+    dist = np.abs((g - [0.5, 0.5, 1.0]) @ np.array([0.6, 0.0, 0.8]))
+    runs = []
+    for _ in range(5):
+        eq = 0.01 + 0.03 * np.exp(-(dist / 0.15) ** 2) + 1e-4 * rng.standard_normal(len(g))
+        band = E.band_geometry(g, eq, "ctc")
+        n = fit_band(g, eq, "ctc")["n_points"]
+        a0, a1 = (fit_band(g, eq, "ctc", points=m)["angle_to_minor"] for m in (n - 1, n + 1))
+        assert band["angle_step"] == pytest.approx(abs(a1 - a0) / 2)
+        assert band["angle_step"] > 0 and band["width_step"] > 0
+        r = synthetic(rng)
+        runs.append(E.RunQuantities("synthetic", r.strain, r.sigma_a, r.eps_v, r.step_size,
+                                    eq, band))
+    tol = E.tolerances(runs)
+    step = np.mean([r.band["angle_step"] for r in runs])
+    assert tol["band_angle"].sigma >= step / np.sqrt(12) - 1e-12
+    scatter = np.std([r.band["angle"] for r in runs])
+    assert step / np.sqrt(12) > scatter   # the weights' scatter is below what the mesh resolves
+
+
 def test_false_fail_rate_is_small_and_a_shift_fails():
     """Over many synthetic ensembles: an exchangeable candidate fails in few of them (all
     quantities together), a 5 % shift of the physics in nearly all."""

@@ -71,8 +71,9 @@ def _minor_direction(test: str, n: np.ndarray) -> np.ndarray:
 
 
 def fit_band(xyz: np.ndarray, eps_q: np.ndarray, test: str, percentile: float = BAND_PERCENTILE,
-             diffuse_ratio: float = DIFFUSE_RATIO) -> dict:
-    """Shear-band plane from the points with ε_q above ``percentile``: weighted PCA.
+             diffuse_ratio: float = DIFFUSE_RATIO, points: int | None = None) -> dict:
+    """Shear-band plane from the points with ε_q above ``percentile`` (or the ``points``
+    highest): weighted PCA.
 
     The band's centre is the ε_q-weighted mean of those points, its normal the direction of
     least weighted variance. Angles (degrees): ``dip`` between the plane and the horizontal;
@@ -84,10 +85,15 @@ def fit_band(xyz: np.ndarray, eps_q: np.ndarray, test: str, percentile: float = 
     the percentile define no plane: the angles are then NaN.
     """
     xyz, e = np.asarray(xyz, float), np.asarray(eps_q, float)
-    thr = np.percentile(e, percentile)
-    sel = e > thr
-    if sel.sum() < 3:
-        sel = e >= thr
+    if points is not None:
+        sel = np.zeros(len(e), bool)
+        sel[np.argsort(-e, kind="stable")[:points]] = True
+        thr = float(e[sel].min())
+    else:
+        thr = np.percentile(e, percentile)
+        sel = e > thr
+        if sel.sum() < 3:
+            sel = e >= thr
     w, X = e[sel], xyz[sel]
     w = w if w.sum() > 0 else np.ones_like(w)
     c = (w[:, None] * X).sum(0) / w.sum()
@@ -106,7 +112,8 @@ def fit_band(xyz: np.ndarray, eps_q: np.ndarray, test: str, percentile: float = 
         dip = to_minor = planarity = float("nan")
     return {"normal": n, "centre": c, "dip": dip, "angle_to_minor": to_minor,
             "minor_direction": minor, "planarity": planarity,
-            "n_points": int(sel.sum()), "threshold": float(thr), "max_over_median": ratio,
+            "n_points": int(sel.sum()), "selected": sel, "threshold": float(thr),
+            "max_over_median": ratio,
             "diffuse": bool(ratio < diffuse_ratio)}
 
 
