@@ -180,7 +180,9 @@ SECTIONS: dict[str, list[Key]] = {
         Key("keep_cut", "bool", _SOLVER.keep_cut, "after a step cut, the later load steps "
             "start at the sub-step size the cut reached (for the rest of the run) instead of "
             "failing at the whole step first; the committed sub-steps are straight solves as "
-            "ever, only failed attempts are saved"),
+            "ever, only failed attempts are saved. On the default scene (studies/scenes/"
+            "default.toml sets it) 0.60x the DEM steps, PASS at 0.38x T against its own "
+            "4-member ensemble; PASS on the small default scene and plane strain"),
         Key("predictor", "str", _SOLVER.predictor, "first Newton iterate of a step: the previous "
             "step's increment scaled ('extrapolate'), the committed tangent ('tangent', as "
             "the authors), or one linear solve with every Gauss point's committed tangent "
@@ -299,7 +301,12 @@ SECTION_NOTES: dict[str, str] = {
         "median DEM steps, the second inside their range (0.92–1.09), so the depth stays 4. "
         "Every load step in two committed halves (substeps = 2) costs 0.45× and 0.55× the "
         "DEM steps and fails on both (2.10 and 2.26 × T, the curve before the peak). On the "
-        "benchmark scene no check costs less than the members (0.97–1.11×)."),
+        "benchmark scene no check costs less than the members (0.97–1.11×). keep_cut "
+        "(a cut's sub-step size kept for the later load steps) passes the small default "
+        "scene, plane strain and the default scene itself (23 steps to 4 %, its own "
+        "4-member ensemble), at 0.60× the DEM steps on the last, where every step after "
+        "2.6 % was cut; it is set by studies/scenes/default.toml and becomes the default "
+        "once the benchmark scene has judged it."),
 }
 
 
