@@ -182,7 +182,8 @@ SECTIONS: dict[str, list[Key]] = {
             "failing at the whole step first; the committed sub-steps are straight solves as "
             "ever, only failed attempts are saved. On the default scene (studies/scenes/"
             "default.toml sets it) 0.60x the DEM steps, PASS at 0.38x T against its own "
-            "4-member ensemble; PASS on the small default scene and plane strain"),
+            "4-member ensemble; PASS on the small default scene, plane strain and the "
+            "benchmark scene (0.83x its members' DEM steps)"),
         Key("predictor", "str", _SOLVER.predictor, "first Newton iterate of a step: the previous "
             "step's increment scaled ('extrapolate'), the committed tangent ('tangent', as "
             "the authors), or one linear solve with every Gauss point's committed tangent "
@@ -305,8 +306,10 @@ SECTION_NOTES: dict[str, str] = {
         "(a cut's sub-step size kept for the later load steps) passes the small default "
         "scene, plane strain and the default scene itself (23 steps to 4 %, its own "
         "4-member ensemble), at 0.60× the DEM steps on the last, where every step after "
-        "2.6 % was cut; it is set by studies/scenes/default.toml and becomes the default "
-        "once the benchmark scene has judged it."),
+        "2.6 % was cut, and the benchmark scene (0.27 × T at 0.83× its members' DEM "
+        "steps, below every member). It is set by studies/scenes/default.toml and is due "
+        "to become the default: old runs' stored scenes, which lack the key, must first "
+        "read it as false."),
 }
 
 

@@ -340,14 +340,18 @@ def deviations(run: RunQuantities, ref: Reference) -> dict[str, float]:
     return out
 
 
+BAND_STEP = {"band_angle": "angle_step", "band_width": "width_step"}
+"""The band quantities' resolution keys in band_geometry's dict."""
+
+
 def resolution(name: str, runs: list[RunQuantities], ref: Reference) -> float:
     """The quantisation step of a quantity (0: continuous): the strain at the peak is known
     to a load step; the band's angle and width to what one Gauss point more or less in the
     band changes (band_geometry; the members' mean)."""
     if name == "peak_strain":
         return 100 * float(runs[0].step_size[ref.peak_index])
-    if name in ("band_angle", "band_width"):
-        steps = [r.band[name.split("_")[1] + "_step"] for r in runs if r.band is not None]
+    if name in BAND_STEP:
+        steps = [r.band[BAND_STEP[name]] for r in runs if r.band is not None]
         steps = [x for x in steps if np.isfinite(x)]
         return float(np.mean(steps)) if steps else 0.0
     return 0.0

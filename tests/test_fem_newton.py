@@ -86,8 +86,9 @@ def test_step_cutting_rescues_large_increment():
 def test_keep_cut_starts_later_steps_at_the_cut_size_and_survives_a_checkpoint():
     """solver.keep_cut: the load step after a cut starts at the sub-step size the cut reached
     (no failed attempt at the whole step); without it the whole step is tried first (here
-    it converges whole, from the extrapolated first iterate). The kept size is part of the committed state: a solver continued from a
-    checkpoint of it goes on exactly as the uninterrupted one."""
+    it converges whole, from the extrapolated first iterate). The kept size is part of the
+    committed state: a solver continued from a checkpoint of it goes on exactly as the
+    uninterrupted one."""
     spec = cube_mesh(elements=(2, 2, 3))
     big = Increment(-0.04 * spec.height, 1e5)
     strict = dict(updated_geometry=False, rtol_force=1e-9, max_iter=6, max_cuts=6)
