@@ -168,10 +168,11 @@ def scene_differences(stored: str, now: str) -> list[str]:
 
 def read_today(text: str) -> str:
     """A stored scene as today's code validates it: keys added since the run started take
-    their defaults (which keep the old behaviour), so they do not count as differences."""
-    from coupled.scene import scene_from_text
+    their defaults (which keep the old behaviour), and a key whose default changed since
+    takes the old one (coupled.scene.CHANGED_DEFAULTS), so neither counts as a difference."""
+    from coupled.scene import stored_scene_from_text
     try:
-        return scene_from_text(text).to_toml()
+        return stored_scene_from_text(text).to_toml()
     except Exception:   # refused today: compared as it was written
         return text
 

@@ -302,14 +302,17 @@ SECTION_NOTES: dict[str, str] = {
         "median DEM steps, the second inside their range (0.92–1.09), so the depth stays 4. "
         "Every load step in two committed halves (substeps = 2) costs 0.45× and 0.55× the "
         "DEM steps and fails on both (2.10 and 2.26 × T, the curve before the peak). On the "
-        "benchmark scene no check costs less than the members (0.97–1.11×). keep_cut "
-        "(a cut's sub-step size kept for the later load steps) passes the small default "
-        "scene, plane strain and the default scene itself (23 steps to 4 %, its own "
-        "4-member ensemble), at 0.60× the DEM steps on the last, where every step after "
-        "2.6 % was cut, and the benchmark scene (0.27 × T at 0.83× its members' DEM "
-        "steps, below every member). It is set by studies/scenes/default.toml and is due "
-        "to become the default: old runs' stored scenes, which lack the key, must first "
-        "read it as false."),
+        "benchmark scene no check costs less than the members (0.97–1.11×). A setting that "
+        "changes a run only from some event on (keep_cut, a cut's sub-step size kept for the "
+        "later load steps: a run without a cut is the same run, bit for bit) is a draw where "
+        "it differs and no information where it does not, so it is judged by pairs "
+        "(studies/paired.py; rule fixed 2026-12-23 before its runs were made): every member "
+        "of the two small scenes' ensembles run again with it. It replaces a default when "
+        "the verdict passes its paired runs (each against the ensemble without its pair) "
+        "within the false-fail target (≤ 1 in 10), the sign test over the pairs makes it "
+        "costlier on neither scene (one-sided 5 %), the pairs that differ on both together "
+        "make it cheaper by that test, and on the scenes judged by one run (the benchmark "
+        "scene, the default scene itself) it costs fewer DEM steps than every member."),
 }
 
 
@@ -338,6 +341,16 @@ RETIRED: dict[tuple[str, str], Retired] = {
         "0.049-0.072)", "solver.trial_rate (cheap rounds from the start-of-step state), "
         "solver.rate_correction"),
 }
+
+
+CHANGED_DEFAULTS: dict[tuple[str, str], Any] = {
+    # true from 2026-12-23 (chosen by the ensembles: SECTION_NOTES["solver"]); the key came
+    # on 2026-12-22, so runs stored before lack it and ran without it
+    ("solver", "keep_cut"): False,
+}
+"""Keys whose default changed after runs had been stored without them: {key: old default}
+(:func:`as_stored`). A key added with a default that keeps the old behaviour needs no
+entry; a default changed later does, or old runs would read as another scene."""
 
 
 def _drop_retired(raw, what: str):
@@ -765,7 +778,9 @@ def _read_scene_text(path: Path) -> str:
 
 
 def load_scene(path: str | Path, overrides: dict | None = None) -> Scene:
-    """Read and validate a scene file; ``overrides`` = {"section.key": value}."""
+    """Read and validate a scene file; ``overrides`` = {"section.key": value}. A run
+    folder's own ``scene.toml`` (beside its ``run.json``) is read as that run ran
+    (:func:`as_stored`)."""
     path = Path(path)
     text = _read_scene_text(path)
     try:
@@ -775,6 +790,8 @@ def load_scene(path: str | Path, overrides: dict | None = None) -> Scene:
     if not raw:  # else a blank file would silently run the default scene
         raise SceneError(f"scene {path}: empty file; a scene needs at least [scene] name = "
                          f"\"...\" (every other key has a default: see docs/scenes.md)")
+    if path.name == "scene.toml" and (path.parent / "run.json").exists():
+        raw = as_stored(raw)
     for dotted, value in (overrides or {}).items():
         sec, _, key = dotted.partition(".")
         table = raw.setdefault(sec, {})
@@ -785,6 +802,25 @@ def load_scene(path: str | Path, overrides: dict | None = None) -> Scene:
 
 def scene_from_text(text: str) -> Scene:
     return validate_scene(tomllib.loads(text), text)
+
+
+def stored_scene_from_text(text: str) -> Scene:
+    """A run's stored scene text (run.json, scene.toml, results.nc) as that run ran."""
+    return validate_scene(as_stored(tomllib.loads(text)), text)
+
+
+def as_stored(raw: dict) -> dict:
+    """``raw``, a run's stored scene, with each :data:`CHANGED_DEFAULTS` key it lacks at
+    the old default. A stored scene gives every key the code had when the run started
+    (``Scene.to_toml``), so a key it lacks came later, and the run went by its old
+    default; a scene a user writes takes today's."""
+    out = {sec: dict(table) if isinstance(table, dict) else table
+           for sec, table in raw.items()}
+    for (sec, key), old in CHANGED_DEFAULTS.items():
+        table = out.get(sec)
+        if isinstance(table, dict):   # a stored scene has every section
+            table.setdefault(key, old)
+    return out
 
 
 # --------------------------------------------------------------------------- docs/scenes.md

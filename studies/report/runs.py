@@ -79,13 +79,13 @@ def load_run(path) -> RunData:
     import xarray as xr
     from coupled.run import build_specimen
     from coupled.run_folder import require_run
-    from coupled.scene import load_scene, scene_from_text
+    from coupled.scene import load_scene, stored_scene_from_text
     d = require_run(path)
     with xr.open_dataset(d / "results.nc", engine="h5netcdf") as ds:
         # every variable, coordinates included (step and axial_strain index the step rows)
         res = {k: v.values for k, v in ds.variables.items()}
         text = ds.attrs.get("scene")
-    scene = load_scene(d / "scene.toml") if (d / "scene.toml").exists() else scene_from_text(text)
+    scene = load_scene(d / "scene.toml") if (d / "scene.toml").exists() else stored_scene_from_text(text)
     summary = json.loads((d / "summary.json").read_text()) if (d / "summary.json").exists() else None
     return RunData(d, scene.scene.name, scene, build_specimen(scene), res, summary)
 

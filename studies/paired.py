@@ -1,0 +1,123 @@
+"""A setting judged by pairs: every member of an ensemble run again with the setting and
+nothing else changed (the same perturbation seed), each pair compared (docs/ensemble.md,
+"Paired runs").
+
+A setting that changes a run only from some event on — ``solver.keep_cut`` from the first
+step cut — leaves a run without that event the same run, bit for bit. One run of it against
+the members' spread is then a draw where it differs and no information where it does not;
+over pairs (common random numbers) its cost is measured as the ratio of each pair, and the
+sign test over the pairs that differ says whether the setting is cheaper or a draw. Each
+setting run is also judged by the verdict, against the ensemble without its own pair
+(K − 1 members, their own tolerances, as the leave-one-out check), so that no run is judged
+against a member that shares its path.
+
+    python studies/paired.py studies/ensembles/default studies/ensembles/default-keep-cut
+"""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from studies import ensemble as E
+
+SIGN_TEST_LEVEL = 0.05
+"""One-sided level of the sign test that calls a setting cheaper (or costlier) than its pairs."""
+
+
+def pair_rows(base: E.Ensemble, setting: E.Ensemble) -> list[dict]:
+    """Per member present in both: its DEM steps, rounds and cut steps without and with the
+    setting, their ratio, whether the two runs are the same (every curve and the ε_q field
+    equal), and the verdict on the setting run against the base ensemble without that
+    member."""
+    names = [n for n in base.members if n in setting.members]
+    runs = dict(zip(base.members, base.runs()))
+    rows = []
+    for name in names:
+        a, b = base.costs[name], setting.costs[name]
+        mine = E.read_quantities(setting.members[name])
+        rest = [q for n, q in runs.items() if n != name]
+        tol = E.tolerances(rest, refuse_degenerate=False, minimum=E.MIN_MEMBERS - 1)
+        verdict = E.judge_quantities(mine, rest, tol)
+        worst = max(verdict, key=lambda r: r["distance"])
+        rows.append(dict(member=name, dem_steps=a["dem_steps"], dem_steps_setting=b["dem_steps"],
+                         ratio=b["dem_steps"] / a["dem_steps"], rounds=a["rounds"],
+                         rounds_setting=b["rounds"], cut_steps=a["cut_steps"],
+                         cut_steps_setting=b["cut_steps"], same=_same(runs[name], mine),
+                         passed=worst["distance"] <= 1, worst=E.BY_NAME[worst["name"]].label,
+                         distance=worst["distance"]))
+    return rows
+
+
+def _same(a: E.RunQuantities, b: E.RunQuantities) -> bool:
+    return all(np.array_equal(getattr(a, k), getattr(b, k))
+               for k in ("strain", "sigma_a", "eps_v", "eps_q"))
+
+
+def summary(rows: list[dict]) -> dict:
+    """The paired ratios' median and range; of the pairs that differ, how many the setting
+    made cheaper, and the one-sided sign-test p-values of "cheaper" and of "costlier"."""
+    from scipy.stats import binomtest
+    differ = [r for r in rows if not r["same"]]
+    cheaper = sum(r["ratio"] < 1 for r in differ)
+    costlier = sum(r["ratio"] > 1 for r in differ)
+    n = cheaper + costlier   # ties (same DEM steps, another path) say nothing either way
+    p = (lambda k: binomtest(k, n, 0.5, alternative="greater").pvalue if n else 1.0)
+    ratios = np.array([r["ratio"] for r in rows])
+    return dict(pairs=len(rows), same=len(rows) - len(differ), cheaper=cheaper,
+                costlier=costlier, p_cheaper=p(cheaper), p_costlier=p(costlier),
+                median=float(np.median(ratios)), low=float(ratios.min()),
+                high=float(ratios.max()), passed=sum(r["passed"] for r in rows))
+
+
+def verdict_line(s: dict) -> str:
+    """CHEAPER / COSTLIER / NO SAVING, with the counts that make it."""
+    if s["p_cheaper"] < SIGN_TEST_LEVEL:
+        word = "CHEAPER"
+    elif s["p_costlier"] < SIGN_TEST_LEVEL:
+        word = "COSTLIER"
+    else:
+        word = "NO SAVING"
+    return (f"{word}: {s['cheaper']} of {s['cheaper'] + s['costlier']} differing pairs cheaper "
+            f"(sign test p = {s['p_cheaper']:.3g}; costlier p = {s['p_costlier']:.3g}), "
+            f"{s['same']} of {s['pairs']} the same run; DEM steps ratio median "
+            f"{s['median']:.2f} ({s['low']:.2f}–{s['high']:.2f}); the verdict passes "
+            f"{s['passed']} of {s['pairs']} setting runs")
+
+
+def markdown(base_dir, setting_dir, rows: list[dict], s: dict) -> str:
+    out = [f"# Paired runs: {setting_dir} against {base_dir}", "",
+           "Each member run again with the setting, the same perturbation; its verdict is "
+           "against the ensemble without that member (studies/paired.py).", "",
+           f"**{verdict_line(s)}**", "",
+           "| member | DEM steps | with the setting | ratio | rounds | with | cut steps | with "
+           "| same run | verdict (worst quantity, × T) |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        out.append(f"| {r['member']} | {r['dem_steps']:.4g} | {r['dem_steps_setting']:.4g} | "
+                   f"{r['ratio']:.3f} | {r['rounds']} | {r['rounds_setting']} | {r['cut_steps']} "
+                   f"| {r['cut_steps_setting']} | {'yes' if r['same'] else 'no'} | "
+                   f"{'PASS' if r['passed'] else 'FAIL'} ({r['worst']}, {r['distance']:.2f}) |")
+    return "\n".join(out) + "\n"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("base", help="the ensemble's folder (its ensemble.json and members)")
+    ap.add_argument("setting", help="the same members run with the setting (femxdem ensemble "
+                    "… --set KEY=VALUE): its ensemble folder")
+    ap.add_argument("--out", help="also write the table to this markdown file")
+    a = ap.parse_args(argv)
+    base, setting = E.Ensemble.load(a.base), E.Ensemble.load(a.setting)
+    rows = pair_rows(base, setting)
+    if not rows:
+        raise SystemExit(f"{a.base} and {a.setting} have no member in common")
+    md = markdown(a.base, a.setting, rows, summary(rows))
+    print(md)
+    if a.out:
+        Path(a.out).write_text(md)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
