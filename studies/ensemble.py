@@ -94,6 +94,8 @@ def run_one(scene_path, folder: Path, overrides: dict, log=print, provide=None,
     folder = Path(folder)
     summary = folder / "summary.json"
     scene = load_scene(scene_path, overrides)
+    if archive:
+        _refuse_another_archived_scene(Path(archive), scene)
     same = _same_scene(folder, scene)
     if same and _finished(folder):
         log(f"{label or folder.name}: finished, kept")
@@ -161,6 +163,21 @@ def seed_from_archive(archive, out, log=print) -> list[Path]:
         log(f"{len(seeded)} finished run(s) taken from the archive {archive}: "
             + ", ".join(str(p.relative_to(out)) for p in seeded))
     return seeded
+
+
+def _refuse_another_archived_scene(archived: Path, scene) -> None:
+    """An archived finished run of another scene is never run again over: a command that
+    differs from the archive's (a default changed since, a --set left out) would replace
+    the archive's members one by one with runs of its own scene."""
+    if not _finished(archived) or _same_scene(archived, scene):
+        return
+    from coupled.errors import UserError
+    from coupled.run_folder import scene_differences
+    differ = scene_differences((archived / "scene.toml").read_text(), scene.to_toml())
+    raise UserError(f"{archived}: the archived run is of another scene than this command's: "
+                    f"{'; '.join(differ) or 'the scene text differs'}",
+                    "give the command the archive's scene (its command in the archive's "
+                    "README, with each --set), or another --archive")
 
 
 def _finished(folder: Path) -> bool:

@@ -26,17 +26,26 @@ SIGN_TEST_LEVEL = 0.05
 """One-sided level of the sign test that calls a setting cheaper (or costlier) than its pairs."""
 
 
-def pair_rows(base: E.Ensemble, setting: E.Ensemble) -> list[dict]:
+def setting_runs(folder) -> dict[str, Path]:
+    """The finished member runs in ``folder`` (``member-KK``, as ``femxdem ensemble`` or
+    :func:`studies.ensemble.run_members` with chosen members writes them): {name: folder}.
+    Pairs need no whole ensemble: a member whose base run has no cut is the same run with
+    keep_cut, so the pairs that can differ may be run alone."""
+    return {p.name: p for p in sorted(Path(folder).glob("member-*"))
+            if (p / "summary.json").exists() and (p / "results.nc").exists()}
+
+
+def pair_rows(base: E.Ensemble, setting: dict[str, Path]) -> list[dict]:
     """Per member present in both: its DEM steps, rounds and cut steps without and with the
     setting, their ratio, whether the two runs are the same (every curve and the ε_q field
     equal), and the verdict on the setting run against the base ensemble without that
     member."""
-    names = [n for n in base.members if n in setting.members]
+    names = [n for n in base.members if n in setting]
     runs = dict(zip(base.members, base.runs()))
     rows = []
     for name in names:
-        a, b = base.costs[name], setting.costs[name]
-        mine = E.read_quantities(setting.members[name])
+        mine = E.read_quantities(setting[name])
+        a, b = base.costs[name], E.run_cost(setting[name], mine)
         rest = [q for n, q in runs.items() if n != name]
         tol = E.tolerances(rest, refuse_degenerate=False, minimum=E.MIN_MEMBERS - 1)
         verdict = E.judge_quantities(mine, rest, tol)
@@ -105,11 +114,10 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("base", help="the ensemble's folder (its ensemble.json and members)")
     ap.add_argument("setting", help="the same members run with the setting (femxdem ensemble "
-                    "… --set KEY=VALUE): its ensemble folder")
+                    "… --set KEY=VALUE, or some of them): the folder of their member-KK runs")
     ap.add_argument("--out", help="also write the table to this markdown file")
     a = ap.parse_args(argv)
-    base, setting = E.Ensemble.load(a.base), E.Ensemble.load(a.setting)
-    rows = pair_rows(base, setting)
+    rows = pair_rows(E.Ensemble.load(a.base), setting_runs(a.setting))
     if not rows:
         raise SystemExit(f"{a.base} and {a.setting} have no member in common")
     md = markdown(a.base, a.setting, rows, summary(rows))

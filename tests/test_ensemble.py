@@ -222,6 +222,15 @@ def test_an_archived_ensemble_is_judged_on_another_machine_without_dem(real):
     r = femx("compare", d / "arch" / "member-00", d / "arch" / "kept_out" / "member-04",
              "--ensemble", d / "arch", "--out", d / "cmp-arch")
     assert r.stdout.startswith("PASS"), r.stdout
+    # a command of another scene never runs over the archive's members (a --set left out,
+    # a default changed since): refused before any DEM, the archive untouched
+    before = {p: p.read_bytes() for p in (d / "arch").rglob("*") if p.is_file()}
+    r = femx("ensemble", d / "scene.toml", "--set", "solver.rtol_force=0.029", "--members",
+             "4", "--extra", "1", "--out", d / "other", "--archive", d / "arch", ok=False)
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert "the archived run is of another scene" in r.stderr, r.stderr
+    assert "[solver].rtol_force" in r.stderr and "running" not in r.stdout, r.stdout
+    assert before == {p: p.read_bytes() for p in (d / "arch").rglob("*") if p.is_file()}
 
 
 LE = le_scene("le", 4, solver={"rtol_force": 1e-12},

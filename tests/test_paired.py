@@ -1,0 +1,60 @@
+"""Paired runs (studies/paired.py) on the archived plane-strain ensemble and its members run
+again with solver.keep_cut: real run records, no DEM."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from studies import ensemble as E
+from studies import paired as P
+
+ARCHIVE = Path(__file__).parents[1] / "studies" / "ensembles"
+
+
+@pytest.fixture(scope="module")
+def pbc():
+    return E.Ensemble.load(ARCHIVE / "pbc")
+
+
+def test_a_member_without_a_cut_is_the_same_run_with_keep_cut(pbc):
+    """keep_cut acts only after a cut: the pairs of members whose reference run has no cut
+    are the same run, bit for bit (every curve and the ε_q field), at a cost ratio of 1."""
+    rows = P.pair_rows(pbc, P.setting_runs(ARCHIVE / "pbc-keep-cut"))
+    uncut = [r for r in rows if r["cut_steps"] == 0]
+    assert len(uncut) >= 2
+    for r in uncut:
+        assert r["same"] and r["ratio"] == 1.0 and r["rounds"] == r["rounds_setting"], r
+
+
+def test_a_same_run_gets_the_leave_one_out_verdict_of_its_member(pbc):
+    """Each setting run is judged against the ensemble without its pair: for a pair that
+    is the same run, that is exactly the member's own leave-one-out verdict."""
+    loo = {name: v for name, v in E.leave_one_out(pbc)}
+    rows = [r for r in P.pair_rows(pbc, P.setting_runs(ARCHIVE / "pbc-keep-cut")) if r["same"]]
+    assert rows
+    for r in rows:
+        v = loo[r["member"]]
+        assert r["passed"] == v.passed and r["distance"] == pytest.approx(v.distance, rel=1e-12)
+
+
+def test_the_sign_test_counts_only_pairs_that_differ(pbc):
+    """The ensemble paired with itself: every pair the same, nothing to count, NO SAVING;
+    a made-up cheaper pair set is CHEAPER only with enough pairs."""
+    rows = P.pair_rows(pbc, dict(zip(pbc.members, map(Path, pbc.members.values()))))
+    s = P.summary(rows)
+    assert s["same"] == s["pairs"] == len(pbc.members) and s["p_cheaper"] == 1.0
+    assert P.verdict_line(s).startswith("NO SAVING")
+    fake = [dict(r, same=False, ratio=0.9) for r in rows]   # 14 of 14 cheaper
+    assert P.verdict_line(P.summary(fake)).startswith("CHEAPER")
+    few = [dict(r, same=False, ratio=0.9) for r in rows[:3]] + rows[3:]   # p = 1/8
+    assert P.verdict_line(P.summary(few)).startswith("NO SAVING")
+    worse = [dict(r, same=False, ratio=1.1) for r in rows]
+    assert P.verdict_line(P.summary(worse)).startswith("COSTLIER")
+
+
+def test_only_finished_member_runs_are_paired(tmp_path):
+    (tmp_path / "member-00").mkdir()   # started, not finished
+    (tmp_path / "member-00" / "scene.toml").write_text("")
+    (tmp_path / "notes").mkdir()
+    assert P.setting_runs(tmp_path) == {}
