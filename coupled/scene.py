@@ -312,7 +312,15 @@ SECTION_NOTES: dict[str, str] = {
         "within the false-fail target (≤ 1 in 10), the sign test over the pairs makes it "
         "costlier on neither scene (one-sided 5 %), the pairs that differ on both together "
         "make it cheaper by that test, and on the scenes judged by one run (the benchmark "
-        "scene, the default scene itself) it costs fewer DEM steps than every member."),
+        "scene, the default scene itself) it costs fewer DEM steps than every member. "
+        "Measured on the members: plane strain 0 of 14 pairs differ (its cuts come at the "
+        "last load step), the small default scene 4 of 10, all 4 cheaper (0.62–0.92× the "
+        "DEM steps): p = 0.0625, not cheaper at 5 %. Confirmation, fixed before its runs: "
+        "the kept-out runs of both scenes whose reference run has a cut (small default "
+        "10–11, 13–21; plane strain 15, 23) paired the same way (studies/paired.py "
+        "--kept-out), judged against the whole ensemble; keep_cut becomes the default if "
+        "those pairs alone make it cheaper at 5 %, costlier on neither scene, and the "
+        "verdict passes them within the false-fail target."),
 }
 
 

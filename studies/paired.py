@@ -35,25 +35,32 @@ def setting_runs(folder) -> dict[str, Path]:
             if (p / "summary.json").exists() and (p / "results.nc").exists()}
 
 
-def pair_rows(base: E.Ensemble, setting: dict[str, Path]) -> list[dict]:
+def pair_rows(base: E.Ensemble, setting: dict[str, Path],
+              kept_out: dict[str, Path] | None = None) -> list[dict]:
     """Per member present in both: its DEM steps, rounds and cut steps without and with the
     setting, their ratio, whether the two runs are the same (every curve and the ε_q field
     equal), and the verdict on the setting run against the base ensemble without that
-    member."""
-    names = [n for n in base.members if n in setting]
+    member. ``kept_out``: pair these runs of the base's scene instead (kept out of the
+    ensemble, so judged against all its members)."""
     runs = dict(zip(base.members, base.runs()))
+    if kept_out is None:
+        pool = {n: (runs[n], base.costs[n]) for n in base.members}
+    else:
+        pool = {n: (q, E.run_cost(f, q)) for n, f in kept_out.items()
+                for q in [E.read_quantities(f)]}
     rows = []
-    for name in names:
+    for name in [n for n in pool if n in setting]:
+        theirs, a = pool[name]
         mine = E.read_quantities(setting[name])
-        a, b = base.costs[name], E.run_cost(setting[name], mine)
-        rest = [q for n, q in runs.items() if n != name]
+        b = E.run_cost(setting[name], mine)
+        rest = [q for n, q in runs.items() if n != name]   # a kept-out run is no member: all
         tol = E.tolerances(rest, refuse_degenerate=False, minimum=E.MIN_MEMBERS - 1)
         verdict = E.judge_quantities(mine, rest, tol)
         worst = max(verdict, key=lambda r: r["distance"])
         rows.append(dict(member=name, dem_steps=a["dem_steps"], dem_steps_setting=b["dem_steps"],
                          ratio=b["dem_steps"] / a["dem_steps"], rounds=a["rounds"],
                          rounds_setting=b["rounds"], cut_steps=a["cut_steps"],
-                         cut_steps_setting=b["cut_steps"], same=_same(runs[name], mine),
+                         cut_steps_setting=b["cut_steps"], same=_same(theirs, mine),
                          passed=worst["distance"] <= 1, worst=E.BY_NAME[worst["name"]].label,
                          distance=worst["distance"]))
     return rows
@@ -115,9 +122,15 @@ def main(argv=None) -> int:
     ap.add_argument("base", help="the ensemble's folder (its ensemble.json and members)")
     ap.add_argument("setting", help="the same members run with the setting (femxdem ensemble "
                     "… --set KEY=VALUE, or some of them): the folder of their member-KK runs")
+    ap.add_argument("--kept-out", action="store_true", help="pair the kept-out runs "
+                    "(BASE/kept_out and SETTING/kept_out) instead of the members")
     ap.add_argument("--out", help="also write the table to this markdown file")
     a = ap.parse_args(argv)
-    rows = pair_rows(E.Ensemble.load(a.base), setting_runs(a.setting))
+    if a.kept_out:
+        rows = pair_rows(E.Ensemble.load(a.base), setting_runs(Path(a.setting) / "kept_out"),
+                         setting_runs(Path(a.base) / "kept_out"))
+    else:
+        rows = pair_rows(E.Ensemble.load(a.base), setting_runs(a.setting))
     if not rows:
         raise SystemExit(f"{a.base} and {a.setting} have no member in common")
     md = markdown(a.base, a.setting, rows, summary(rows))
