@@ -6,7 +6,7 @@ A setting that changes a run only from some event on — ``solver.keep_cut`` fro
 step cut — leaves a run without that event the same run, bit for bit. One run of it against
 the members' spread is then a draw where it differs and no information where it does not;
 over pairs (common random numbers) its cost is measured as the ratio of each pair, and the
-sign test over the pairs that differ says whether the setting is cheaper or a draw. Each
+sign test over the pairs whose cost differs says whether the setting is cheaper or a draw. Each
 setting run is also judged by the verdict, against the ensemble without its own pair
 (K − 1 members, their own tolerances, as the leave-one-out check), so that no run is judged
 against a member that shares its path.
@@ -72,16 +72,17 @@ def _same(a: E.RunQuantities, b: E.RunQuantities) -> bool:
 
 
 def summary(rows: list[dict]) -> dict:
-    """The paired ratios' median and range; of the pairs that differ, how many the setting
-    made cheaper, and the one-sided sign-test p-values of "cheaper" and of "costlier"."""
+    """The paired ratios' median and range; of the pairs whose DEM steps differ, how many
+    the setting made cheaper, and the one-sided sign-test p-values of "cheaper" and of
+    "costlier". A pair may end with the same results at another cost (keep_cut: the same
+    committed halves without the failed attempts), so the count goes by the cost."""
     from scipy.stats import binomtest
-    differ = [r for r in rows if not r["same"]]
-    cheaper = sum(r["ratio"] < 1 for r in differ)
-    costlier = sum(r["ratio"] > 1 for r in differ)
-    n = cheaper + costlier   # ties (same DEM steps, another path) say nothing either way
+    cheaper = sum(r["ratio"] < 1 for r in rows)
+    costlier = sum(r["ratio"] > 1 for r in rows)
+    n = cheaper + costlier   # ties (the same DEM steps) say nothing either way
     p = (lambda k: binomtest(k, n, 0.5, alternative="greater").pvalue if n else 1.0)
     ratios = np.array([r["ratio"] for r in rows])
-    return dict(pairs=len(rows), same=len(rows) - len(differ), cheaper=cheaper,
+    return dict(pairs=len(rows), same=sum(r["same"] for r in rows), cheaper=cheaper,
                 costlier=costlier, p_cheaper=p(cheaper), p_costlier=p(costlier),
                 median=float(np.median(ratios)), low=float(ratios.min()),
                 high=float(ratios.max()), passed=sum(r["passed"] for r in rows))
@@ -95,9 +96,10 @@ def verdict_line(s: dict) -> str:
         word = "COSTLIER"
     else:
         word = "NO SAVING"
-    return (f"{word}: {s['cheaper']} of {s['cheaper'] + s['costlier']} differing pairs cheaper "
-            f"(sign test p = {s['p_cheaper']:.3g}; costlier p = {s['p_costlier']:.3g}), "
-            f"{s['same']} of {s['pairs']} the same run; DEM steps ratio median "
+    return (f"{word}: {s['cheaper']} of the {s['cheaper'] + s['costlier']} pairs whose DEM "
+            f"steps differ cheaper (sign test p = {s['p_cheaper']:.3g}; costlier p = "
+            f"{s['p_costlier']:.3g}), {s['same']} of {s['pairs']} with the same results; "
+            f"DEM steps ratio median "
             f"{s['median']:.2f} ({s['low']:.2f}–{s['high']:.2f}); the verdict passes "
             f"{s['passed']} of {s['pairs']} setting runs")
 
@@ -108,7 +110,7 @@ def markdown(base_dir, setting_dir, rows: list[dict], s: dict) -> str:
            "against the ensemble without that member (studies/paired.py).", "",
            f"**{verdict_line(s)}**", "",
            "| member | DEM steps | with the setting | ratio | rounds | with | cut steps | with "
-           "| same run | verdict (worst quantity, × T) |", "|---|---|---|---|---|---|---|---|---|---|"]
+           "| same results | verdict (worst quantity, × T) |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         out.append(f"| {r['member']} | {r['dem_steps']:.4g} | {r['dem_steps_setting']:.4g} | "
                    f"{r['ratio']:.3f} | {r['rounds']} | {r['rounds_setting']} | {r['cut_steps']} "

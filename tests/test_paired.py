@@ -40,16 +40,17 @@ def test_a_same_run_gets_the_leave_one_out_verdict_of_its_member(pbc):
 
 def test_the_sign_test_counts_only_pairs_that_differ(pbc):
     """The ensemble paired with itself: every pair the same, nothing to count, NO SAVING;
-    a made-up cheaper pair set is CHEAPER only with enough pairs."""
+    made-up cheaper pairs are CHEAPER only when there are enough of them; ties (ratio 1)
+    are not counted."""
     rows = P.pair_rows(pbc, dict(zip(pbc.members, map(Path, pbc.members.values()))))
     s = P.summary(rows)
     assert s["same"] == s["pairs"] == len(pbc.members) and s["p_cheaper"] == 1.0
     assert P.verdict_line(s).startswith("NO SAVING")
-    fake = [dict(r, same=False, ratio=0.9) for r in rows]   # 14 of 14 cheaper
+    fake = [dict(r, ratio=0.9) for r in rows]   # 14 of 14 cheaper (the same results or not)
     assert P.verdict_line(P.summary(fake)).startswith("CHEAPER")
-    few = [dict(r, same=False, ratio=0.9) for r in rows[:3]] + rows[3:]   # p = 1/8
+    few = [dict(r, ratio=0.9) for r in rows[:3]] + rows[3:]   # p = 1/8
     assert P.verdict_line(P.summary(few)).startswith("NO SAVING")
-    worse = [dict(r, same=False, ratio=1.1) for r in rows]
+    worse = [dict(r, ratio=1.1) for r in rows]
     assert P.verdict_line(P.summary(worse)).startswith("COSTLIER")
 
 
