@@ -180,10 +180,10 @@ SECTIONS: dict[str, list[Key]] = {
         Key("keep_cut", "bool", _SOLVER.keep_cut, "after a step cut, the later load steps "
             "start at the sub-step size the cut reached (for the rest of the run) instead of "
             "failing at the whole step first; the committed sub-steps are straight solves as "
-            "ever, only failed attempts are saved. On the default scene (studies/scenes/"
-            "default.toml sets it) 0.60x the DEM steps, PASS at 0.38x T against its own "
-            "4-member ensemble; PASS on the small default scene, plane strain and the "
-            "benchmark scene (0.83x its members' DEM steps)"),
+            "ever, only failed attempts are saved. The default since 2026-12-23, judged by "
+            "pairs (the [solver] note): 0.58–0.98x the DEM steps on the small scenes' runs it "
+            "changes, 0.60x on the default scene, 0.83x on the benchmark scene, every run "
+            "PASSing its ensemble; a stored scene without the key (runs before) reads false"),
         Key("predictor", "str", _SOLVER.predictor, "first Newton iterate of a step: the previous "
             "step's increment scaled ('extrapolate'), the committed tangent ('tangent', as "
             "the authors), or one linear solve with every Gauss point's committed tangent "
@@ -320,7 +320,12 @@ SECTION_NOTES: dict[str, str] = {
         "10–11, 13–21; plane strain 15, 23) paired the same way (studies/paired.py "
         "--kept-out), judged against the whole ensemble; keep_cut becomes the default if "
         "those pairs alone make it cheaper at 5 %, costlier on neither scene, and the "
-        "verdict passes them within the false-fail target."),
+        "verdict passes them within the false-fail target. Measured: 13 of 13 cheaper "
+        "(small default 11 of 11 at 0.58–0.97× the DEM steps, plane strain 2 of 2 at 0.94 "
+        "and 0.98×; p = 0.00012), every one PASSes (≤ 0.95 × T); with the benchmark scene "
+        "(0.83× its members' median, below every member) and the default scene itself "
+        "(0.60×, below every member) keep_cut is the default since 2026-12-23. Runs "
+        "stored before lack the key and read it as false (CHANGED_DEFAULTS)."),
 }
 
 

@@ -193,6 +193,36 @@ def test_a_stored_scene_with_retired_keys_reads_as_todays():
     assert scene_differences(stored, today) == []
 
 
+def test_a_stored_scene_without_a_key_whose_default_changed_reads_as_it_ran(tmp_path):
+    """solver.keep_cut became true after runs were stored without it: such a run's scene
+    (read_today, a run folder's scene.toml, results.nc's text) reads it as false, the run
+    went without it, and differs from today's default scene there and only there; a scene a
+    user writes takes the new default."""
+    import json
+    from coupled.run_folder import read_today, scene_differences
+    from coupled.scene import CHANGED_DEFAULTS, stored_scene_from_text
+    assert CHANGED_DEFAULTS[("solver", "keep_cut")] is False and default("solver", "keep_cut")
+    today = load_scene(DEFAULT_SCENE)
+    assert today.solver.keep_cut is True
+    old = today.to_toml().replace("keep_cut = true\n", "")
+    assert "keep_cut" not in old
+    assert stored_scene_from_text(old).solver.keep_cut is False
+    assert scene_from_text(old).solver.keep_cut is True           # not a stored scene
+    assert "keep_cut = false" in read_today(old)
+    assert scene_differences(old, today.to_toml()) == ["[solver].keep_cut: False in the run, "
+                                                        "True now"]
+    assert scene_differences(old, load_scene(DEFAULT_SCENE, {"solver.keep_cut": False})
+                             .to_toml()) == []
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "scene.toml").write_text(old)
+    assert load_scene(run / "scene.toml").solver.keep_cut is True  # no run.json: a user's file
+    (run / "run.json").write_text(json.dumps({"scene": old}))
+    assert load_scene(run / "scene.toml").solver.keep_cut is False
+    kept = old.replace("[solver]\n", "[solver]\nkeep_cut = true\n")  # stored with the key
+    assert stored_scene_from_text(kept).solver.keep_cut is True
+
+
 def test_the_reference_lists_the_retired_keys():
     from coupled.scene import RETIRED
     md = reference_markdown()

@@ -29,8 +29,10 @@ class SolverOptions:
     # sub-step fraction the cut reached instead of failing at the whole step first. After
     # the default scene's peak every load step from 2.6 % on failed whole and was then done
     # in two halves (96 of 268 Newton rounds in failed attempts); the committed halves are
-    # the same, only the failed attempts go
-    keep_cut: bool = False
+    # the same, only the failed attempts go. The default by the ensembles (docs/scenes.md,
+    # [solver]); runs stored before it lack the key and ran without it
+    # (coupled.scene.CHANGED_DEFAULTS)
+    keep_cut: bool = True
     min_step_fraction: float = 1.0 / 64
     updated_geometry: bool = True
     pressure_stiffness: bool = True   # follower-load stiffness in the Newton matrix
