@@ -119,26 +119,59 @@ def markdown(base_dir, setting_dir, rows: list[dict], s: dict) -> str:
     return "\n".join(out) + "\n"
 
 
+def figure(groups: dict[str, list[dict]], path) -> None:
+    """DEM steps of each pair, without the setting against with it, one marker per group
+    of pairs (a scene's members, its kept-out runs); below the diagonal: cheaper."""
+    from studies.plotting import figure as new_figure, save
+    fig, (ax,) = new_figure(width=5.2, height=4.6)
+    top = max(max(r["dem_steps"], r["dem_steps_setting"]) for rows in groups.values()
+              for r in rows) * 1.05
+    low = min(min(r["dem_steps"], r["dem_steps_setting"]) for rows in groups.values()
+              for r in rows) * 0.9
+    ax.plot([low, top], [low, top], color="0.6", lw=1, zorder=0)
+    for (label, rows), marker in zip(groups.items(), "osD^v<>"):
+        ax.scatter([r["dem_steps"] for r in rows], [r["dem_steps_setting"] for r in rows],
+                   marker=marker, label=f"{label} ({len(rows)})", alpha=0.8)
+    ax.set(xlim=(low, top), ylim=(low, top), xlabel="DEM steps, reference run",
+           ylabel="DEM steps, the same run with the setting",
+           title="Paired runs: below the diagonal the setting is cheaper")
+    ax.legend(fontsize=8, loc="upper left")
+    save(fig, path)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("base", help="the ensemble's folder (its ensemble.json and members)")
-    ap.add_argument("setting", help="the same members run with the setting (femxdem ensemble "
-                    "… --set KEY=VALUE, or some of them): the folder of their member-KK runs")
+    ap.add_argument("folders", nargs="+", metavar="BASE SETTING", help="pairs of folders: "
+                    "the ensemble's (its ensemble.json and members), then the folder of the "
+                    "same members' runs with the setting (femxdem ensemble … --set KEY=VALUE, "
+                    "or some of them, as member-KK); several pairs of folders may follow")
     ap.add_argument("--kept-out", action="store_true", help="pair the kept-out runs "
                     "(BASE/kept_out and SETTING/kept_out) instead of the members")
-    ap.add_argument("--out", help="also write the table to this markdown file")
+    ap.add_argument("--out", help="also write the tables to this markdown file")
+    ap.add_argument("--figure", help="draw every pair, the members' and the kept-out runs', "
+                    "of every BASE SETTING into this PNG")
     a = ap.parse_args(argv)
-    if a.kept_out:
-        rows = pair_rows(E.Ensemble.load(a.base), setting_runs(Path(a.setting) / "kept_out"),
-                         setting_runs(Path(a.base) / "kept_out"))
-    else:
-        rows = pair_rows(E.Ensemble.load(a.base), setting_runs(a.setting))
-    if not rows:
-        raise SystemExit(f"{a.base} and {a.setting} have no member in common")
-    md = markdown(a.base, a.setting, rows, summary(rows))
+    if len(a.folders) % 2:
+        ap.error("folders come in pairs: BASE SETTING [BASE SETTING ...]")
+    tables, groups = [], {}
+    for base_dir, setting_dir in zip(a.folders[::2], a.folders[1::2]):
+        base, setting_dir = E.Ensemble.load(base_dir), Path(setting_dir)
+        members = pair_rows(base, setting_runs(setting_dir))
+        kept = pair_rows(base, setting_runs(setting_dir / "kept_out"),
+                         setting_runs(Path(base_dir) / "kept_out"))
+        rows = kept if a.kept_out else members
+        if not rows:
+            raise SystemExit(f"{base_dir} and {setting_dir} have no "
+                             f"{'kept-out run' if a.kept_out else 'member'} in common")
+        tables.append(markdown(base_dir, setting_dir, rows, summary(rows)))
+        groups.update({f"{Path(base_dir).name}, {what}": g for what, g in
+                       (("members", members), ("kept-out runs", kept)) if g})
+    md = "\n".join(tables)
     print(md)
     if a.out:
         Path(a.out).write_text(md)
+    if a.figure:
+        figure(groups, a.figure)
     return 0
 
 

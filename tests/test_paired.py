@@ -59,3 +59,13 @@ def test_only_finished_member_runs_are_paired(tmp_path):
     (tmp_path / "member-00" / "scene.toml").write_text("")
     (tmp_path / "notes").mkdir()
     assert P.setting_runs(tmp_path) == {}
+
+
+def test_the_command_writes_the_tables_and_the_figure(tmp_path, capsys):
+    assert P.main([str(ARCHIVE / "pbc"), str(ARCHIVE / "pbc-keep-cut"), "--out",
+                   str(tmp_path / "p.md"), "--figure", str(tmp_path / "p.png")]) == 0
+    md = (tmp_path / "p.md").read_text()
+    assert md.startswith("# Paired runs") and "| member-13 |" in md and "NO SAVING" in md
+    assert (tmp_path / "p.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(SystemExit):
+        P.main([str(ARCHIVE / "pbc")])   # folders come in pairs
