@@ -648,13 +648,21 @@ def leave_one_out(ens: Ensemble) -> list[tuple[str, Verdict]]:
     names = list(ens.members)
     out = []
     for i, name in enumerate(names):
-        rest = runs[:i] + runs[i + 1:]
-        tol = tolerances(rest, refuse_degenerate=False, minimum=MIN_MEMBERS - 1)
-        rows = judge_quantities(runs[i], rest, tol)
-        worst = max(rows, key=lambda r: r["distance"])
+        rows, worst = judge_against(runs[i], runs[:i] + runs[i + 1:])
         out.append((name, Verdict(all(r["distance"] <= 1 for r in rows), worst["name"],
                                   worst["distance"], rows, cost_ratio(ens.costs[name], ens))))
     return out
+
+
+def judge_against(cand: RunQuantities, others: list[RunQuantities],
+                  tol: dict[str, Tolerance] | None = None) -> tuple[list[dict], dict]:
+    """``cand`` judged against ``others``: its rows and the worst row. ``tol``: the others'
+    tolerances if measured already, else their own as the leave-one-out check measures
+    them (no refusal of a degenerate quantity; three runs are enough)."""
+    if tol is None:
+        tol = tolerances(others, refuse_degenerate=False, minimum=MIN_MEMBERS - 1)
+    rows = judge_quantities(cand, others, tol)
+    return rows, max(rows, key=lambda r: r["distance"])
 
 
 # ------------------------------------------------------------------------------- tables

@@ -43,20 +43,21 @@ def pair_rows(base: E.Ensemble, setting: dict[str, Path],
     member. ``kept_out``: pair these runs of the base's scene instead (kept out of the
     ensemble, so judged against all its members)."""
     runs = dict(zip(base.members, base.runs()))
+    tol = None   # a member's pair: the others' own tolerances, measured per pair
     if kept_out is None:
         pool = {n: (runs[n], base.costs[n]) for n in base.members}
     else:
         pool = {n: (q, E.run_cost(f, q)) for n, f in kept_out.items()
                 for q in [E.read_quantities(f)]}
+        # a kept-out run is no member: every pair is judged against all of them, once measured
+        tol = E.tolerances(list(runs.values()), refuse_degenerate=False,
+                           minimum=E.MIN_MEMBERS - 1)
     rows = []
     for name in [n for n in pool if n in setting]:
         theirs, a = pool[name]
         mine = E.read_quantities(setting[name])
         b = E.run_cost(setting[name], mine)
-        rest = [q for n, q in runs.items() if n != name]   # a kept-out run is no member: all
-        tol = E.tolerances(rest, refuse_degenerate=False, minimum=E.MIN_MEMBERS - 1)
-        verdict = E.judge_quantities(mine, rest, tol)
-        worst = max(verdict, key=lambda r: r["distance"])
+        _, worst = E.judge_against(mine, [q for n, q in runs.items() if n != name], tol)
         rows.append(dict(member=name, dem_steps=a["dem_steps"], dem_steps_setting=b["dem_steps"],
                          ratio=b["dem_steps"] / a["dem_steps"], rounds=a["rounds"],
                          rounds_setting=b["rounds"], cut_steps=a["cut_steps"],
@@ -156,9 +157,11 @@ def main(argv=None) -> int:
     tables, groups = [], {}
     for base_dir, setting_dir in zip(a.folders[::2], a.folders[1::2]):
         base, setting_dir = E.Ensemble.load(base_dir), Path(setting_dir)
-        members = pair_rows(base, setting_runs(setting_dir))
+        members = pair_rows(base, setting_runs(setting_dir)) \
+            if a.figure or not a.kept_out else []
         kept = pair_rows(base, setting_runs(setting_dir / "kept_out"),
-                         setting_runs(Path(base_dir) / "kept_out"))
+                         setting_runs(Path(base_dir) / "kept_out")) \
+            if a.figure or a.kept_out else []
         rows = kept if a.kept_out else members
         if not rows:
             raise SystemExit(f"{base_dir} and {setting_dir} have no "

@@ -85,7 +85,8 @@ def load_run(path) -> RunData:
         # every variable, coordinates included (step and axial_strain index the step rows)
         res = {k: v.values for k, v in ds.variables.items()}
         text = ds.attrs.get("scene")
-    scene = load_scene(d / "scene.toml") if (d / "scene.toml").exists() else stored_scene_from_text(text)
+    scene = load_scene(d / "scene.toml") if (d / "scene.toml").exists() \
+        else stored_scene_from_text(text)
     summary = json.loads((d / "summary.json").read_text()) if (d / "summary.json").exists() else None
     return RunData(d, scene.scene.name, scene, build_specimen(scene), res, summary)
 
