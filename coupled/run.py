@@ -335,6 +335,8 @@ class Run:
             "noise": {"sigma": self.solver.noise if np.isfinite(self.solver.noise) else None,
                       "history": self.solver.noise_history,
                       "stagnation_exits": self.solver.stagnation_exits},
+            # Newton corrections solver.iterate_bound scaled back (a resumed run: its last part)
+            "bounded_corrections": self.solver.bounded_corrections,
             "peak_axial_stress": max((r.nominal_axial_stress for r in recs), default=0.0),
             "final_axial_strain": recs[-1].axial_strain if recs else 0.0,
             "host": socket.gethostname(),
@@ -400,7 +402,8 @@ def solver_options(scene: Scene) -> SolverOptions:
                          anderson_restart=sv.anderson_restart, noise_seed=scene.scene.seed,
                          perturbation=sv.perturbation,
                          perturbation_seed=sv.perturbation_seed,
-                         trial_rate=sv.trial_rate, rate_correction=sv.rate_correction)
+                         trial_rate=sv.trial_rate, rate_correction=sv.rate_correction,
+                         iterate_bound=sv.iterate_bound)
 
 
 def rve_options(scene: Scene) -> RVEOptions:

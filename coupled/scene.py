@@ -195,6 +195,12 @@ SECTIONS: dict[str, list[Key]] = {
             "docs/ensemble.md); 0: none", lo=0.0, hi=0.1),
         Key("perturbation_seed", "int", _SOLVER.perturbation_seed, "the seed of that "
             "perturbation (an ensemble member's number)", lo=0),
+        Key("iterate_bound", "float", _SOLVER.iterate_bound, "bounded Newton iterates (a trust "
+            "region): a correction that would take any Gauss point's |∇Δu| beyond this many "
+            "times the step's own size (its first iterate's, or the platen strain's) is scaled "
+            "back onto the bound, which doubles each time it acts within an attempt; bounds "
+            "what one RVE solve costs (its DEM steps scale with its increment). 0: unbounded; "
+            "else >= 1 (docs/convergence.md)", lo=0.0, hi=1000.0),
         Key("anderson", "int", _SOLVER.anderson, "Anderson acceleration depth of the Newton steps (0: plain "
             "Newton with the eq. 9 tangent, as the authors)", lo=0, hi=20),
         Key("tangent_floor", "float", _SOLVER.tangent_floor, "add this fraction of the isotropic part of the "
@@ -722,6 +728,9 @@ def _check_solver(d):
     if sv["rate_correction"] and sv["trial_rate"] >= 1.0:
         _fail("solver", "rate_correction", f"needs solver.trial_rate < 1 (it corrects the "
               f"cheap rate's stress), got trial_rate = {sv['trial_rate']!r}")
+    if 0.0 < sv["iterate_bound"] < 1.0:
+        _fail("solver", "iterate_bound", f"must be 0 (unbounded) or >= 1 (a bound below the "
+              f"step's own size would stop Newton short), got {sv['iterate_bound']!r}")
 
 
 _CROSS_CHECKS = (_check_specimen, _check_rve, _check_weak_zone, _check_loading, _check_effects,

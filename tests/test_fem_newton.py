@@ -292,3 +292,47 @@ def test_isotropic_part_of_an_isotropic_tangent_is_itself():
     C2[2, 2, 2, 2] *= 2.0
     eye = np.eye(3)
     assert np.isclose(np.einsum("iijj->", isotropic_part(C2)), np.einsum("iijj->", C2))
+
+
+def test_bounded_correction_stops_at_the_bound_and_the_bound_grows():
+    """iterate_bound's scaling: the next iterate's largest |∇Δu| component lands on the
+    bound (never beyond), a correction within it is untouched, and the bound doubles when
+    it acts (the trust radius grows)."""
+    spec = cube_mesh(elements=(1, 1, 2))
+    s = _solver(spec, iterate_bound=2.0)
+    rng = np.random.default_rng(0)
+    du = rng.normal(size=s.asm.n_dofs) * 1e-4
+    H = s.asm.gradient(s.geom, du.reshape(-1, 3))
+    delta = rng.normal(size=len(s.asm.free_dofs)) * 1e-2     # a wild correction
+    cap = 1.5 * float(np.abs(H).max())
+    scaled, grown = s._bounded(H, delta.copy(), cap)
+    nxt = du.copy()
+    nxt[s.asm.free_dofs] += scaled
+    h = np.abs(s.asm.gradient(s.geom, nxt.reshape(-1, 3))).max()
+    assert h == pytest.approx(cap, rel=1e-9) and grown == 2 * cap
+    assert np.allclose(scaled / delta, scaled[0] / delta[0])   # scaled, not turned
+    small = delta * 1e-6
+    same, kept = s._bounded(H, small.copy(), cap)
+    assert np.array_equal(same, small) and kept == cap and s.bounded_corrections == 1
+
+
+def test_bounded_iterates_reach_the_same_converged_state():
+    """A step whose Newton corrections overshoot (a shear-softening law, a large increment):
+    bounded at the step's own size, every iterate stays within the (doubling) bound and the
+    step converges to the same state within the tolerance as the unbounded one."""
+    spec = cube_mesh(elements=(2, 1, 2))
+    out = {}
+    for bound in (0.0, 1.0):
+        sizes = []
+        s = _solver(spec, iterate_bound=bound, rtol_force=1e-8, max_iter=40)
+        trial = s.model.trial
+        s.model.trial = lambda H, f=trial: (sizes.append(float(np.abs(H).max())), f(H))[1]
+        s.solve_step(Increment(-0.004 * s.height0, P0))
+        out[bound] = (s.model.stress.copy(), sizes, s.bounded_corrections, s.records[-1])
+    (a, sa, na, ra), (b, sb, nb, rb) = out[0.0], out[1.0]
+    print("unbounded max|H| per round", np.round(sa, 5), "bounded", np.round(sb, 5), nb)
+    assert na == 0 and nb >= 1 and rb.cuts == 0
+    assert max(sb) <= max(sa)
+    for k in range(1, len(sb)):   # each round within the bound of its round (doubling)
+        assert sb[k] <= sb[0] * 2 ** k * (1 + 1e-9)
+    assert np.abs(a - b).max() <= 1e-6 * np.abs(a).max()

@@ -99,6 +99,7 @@ class Solver(NewtonMatrices, Predictors, Residuals, Convergence, Checkpointing, 
         self.noise = float("nan")   # σ̂: the pooled measured residual noise (relative)
         self.noise_history: list[tuple[int, float]] = []   # (step, σ̂)
         self.stagnation_exits = 0   # steps committed by the noise-aware stagnation rule
+        self.bounded_corrections = 0   # Newton corrections iterate_bound scaled back
         # the committed (s, y) pairs: the secant Newton matrix's, or the secant predictor's
         self._pairs = self.secant
         if self._pairs is None and self.opt.predictor == "secant":
@@ -220,6 +221,7 @@ class Solver(NewtonMatrices, Predictors, Residuals, Convergence, Checkpointing, 
         # re-solved iterate), the cheap stress of the iterate being re-solved, passes left
         offset, cheap_stress, best_cheap, corrections_left = None, None, None, o.rate_correction
         cheap_rf = np.inf
+        bound = None              # iterate_bound's trust radius in max|∇Δu| (set at round 1)
         k = 0
         while True:
             k += 1
@@ -313,10 +315,34 @@ class Solver(NewtonMatrices, Predictors, Residuals, Convergence, Checkpointing, 
                 eta = (self.noise / res.rf if o.anderson_noise and np.isfinite(self.noise)
                        and res.rf > 0 else 0.0)
                 delta = _anderson(xs, fs, du[asm.free_dofs], delta, o.anderson, noise=eta)
+            if o.iterate_bound:
+                if bound is None:   # the step's own size: its first iterate, or the platen's
+                    bound = o.iterate_bound * max(float(np.abs(H).max()),
+                                                  abs(dw) / self.height0)
+                delta, bound = self._bounded(H, delta, bound)
             du[asm.free_dofs] += delta
             nu = np.linalg.norm(du)
             rd = float(np.linalg.norm(delta) / nu) if nu > 0 else 0.0
         return Outcome(None, H, fh, "maximum iterations reached", ref=res.ref)
+
+    def _bounded(self, H: np.ndarray, delta: np.ndarray, bound: float):
+        """The correction ``delta`` (free DOFs) scaled so that no component of the next
+        iterate's ∇Δu exceeds ``bound`` in magnitude (never below the current iterate's own
+        largest: a bound only stops growth), and the bound for the next round: doubled when
+        it acted (the trust radius grows, as SNES's newtontr after an accepted step)."""
+        full = np.zeros(self.asm.n_dofs)
+        full[self.asm.free_dofs] = delta
+        dH = self.asm.gradient(self.geom, full.reshape(-1, 3)).ravel()
+        h = H.ravel()
+        cap = max(bound, float(np.abs(h).max()))
+        grow = dH != 0
+        if not grow.any() or float(np.abs(h + dH).max()) <= cap:
+            return delta, bound
+        # the largest α in (0, 1] with |h + α dH| <= cap componentwise
+        s = np.sign(dH[grow])
+        alpha = float(np.min((cap - s * h[grow]) / np.abs(dH[grow])))
+        self.bounded_corrections += 1
+        return max(0.0, min(1.0, alpha)) * delta, 2.0 * bound
 
     def _observe_trial(self, step, H, resp) -> None:
         if self._step_xyz is None:

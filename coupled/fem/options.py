@@ -120,6 +120,15 @@ class SolverOptions:
     # error measured where it matters, instead of going on at the full rate; at most this
     # many times an attempt (0: off). Needs trial_rate < 1
     rate_correction: int = 0
+    # bounded Newton iterates (a trust region on the iterate's size, as SNES's newtontr): a
+    # correction that would take any Gauss point's |∇Δu| component beyond iterate_bound ×
+    # the step's own size (the larger of the attempt's first iterate's max|∇Δu| and the
+    # nominal platen strain of the (sub)step) is scaled back onto that bound, and the bound
+    # doubles for the rest of the attempt each time it acts, so that a large increment a
+    # step truly needs is still reached in a few rounds. An RVE solve's DEM steps scale with
+    # its increment: one wild iterate of 50x the step asked one RVE for 50x a straight
+    # solve's DEM work (docs/convergence.md). 0: unbounded
+    iterate_bound: float = 0.0
     # (two_pass and stall_cut were measured and deleted: coupled.scene.RETIRED says why)
 
     def __post_init__(self):
@@ -133,5 +142,7 @@ class SolverOptions:
             raise ValueError(f"rate_correction must be >= 0, got {self.rate_correction!r}")
         if self.linear_solver not in ("auto", *LINEAR_KINDS):
             raise ValueError(f"linear_solver must be auto|{'|'.join(LINEAR_KINDS)}")
+        if self.iterate_bound and self.iterate_bound < 1.0:
+            raise ValueError(f"iterate_bound must be 0 (off) or >= 1, got {self.iterate_bound!r}")
         if not 0.0 <= self.tangent_floor <= 1.0:
             raise ValueError(f"tangent_floor must be in [0, 1], got {self.tangent_floor!r}")
