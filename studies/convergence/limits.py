@@ -1,0 +1,105 @@
+"""A refinement sequence's observed order and its extrapolated limit (Richardson), with the
+uncertainty the members' scatter gives it.
+
+A quantity q measured at discretization sizes h₁ > h₂ > … (a tolerance, a load step, 1 / a
+DEM rate), each level the mean of a few perturbed members with standard error s_i, is taken
+to follow q(h) = q* + C·h^p. Where the sequence is **monotone** beyond its noise (every
+level-to-level change of one sign, and the finest changes larger than their own noise)
+p and q* are fitted (weighted least squares, p on a grid in [P_MIN, P_MAX]; q* and C are
+linear given p), and the limit's uncertainty is the spread of q* over member resamplings of
+the levels (a parametric bootstrap with the levels' standard errors). Where the finest
+levels agree within their noise the sequence has **settled**: the limit is their weighted
+mean. Otherwise it is **not monotone**: no order is claimed, the limit is the finest level
+with an uncertainty that covers its distance to the next one (said so in ``note``).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+P_MIN, P_MAX = 0.25, 4.0
+"""The orders a fit may find (a tolerance's error is first order; a rate's maybe less)."""
+NOISE_Z = 2.0
+"""A level-to-level change below NOISE_Z combined standard errors is noise."""
+RESAMPLES = 400
+
+
+@dataclass(frozen=True)
+class Limit:
+    """The extrapolated limit of one quantity's refinement sequence."""
+
+    value: float            # q*
+    uncertainty: float      # one standard deviation of q*
+    order: float | None     # p (None: not fitted)
+    kind: str               # "monotone" | "settled" | "not monotone" | "one level"
+    note: str = ""
+
+    def distance(self, q: float, se: float = 0.0) -> tuple[float, float]:
+        """|q − q*| and its standard deviation (a level's mean with standard error se)."""
+        return abs(q - self.value), float(np.hypot(se, self.uncertainty))
+
+
+def fit_order(h, q, w=None) -> tuple[float, float, float, float]:
+    """(q*, C, p, weighted residual) of q = q* + C h^p, p on a grid (weights w = 1/s²)."""
+    h, q = np.asarray(h, float), np.asarray(q, float)
+    w = np.ones_like(q) if w is None else np.asarray(w, float)
+    best = None
+    for p in np.linspace(P_MIN, P_MAX, 376):
+        A = np.column_stack([np.ones_like(h), h ** p])
+        sw = np.sqrt(w)
+        coef, *_ = np.linalg.lstsq(A * sw[:, None], q * sw, rcond=None)
+        r = float(np.sum(w * (A @ coef - q) ** 2))
+        if best is None or r < best[3] - 1e-15 * max(1.0, abs(r)):
+            best = (float(coef[0]), float(coef[1]), float(p), r)
+    return best
+
+
+def _weights(se, q) -> np.ndarray:
+    se = np.asarray(se, float)
+    floor = 1e-9 * max(1.0, float(np.max(np.abs(q))))
+    return 1.0 / np.maximum(se, floor) ** 2
+
+
+def limit(h, q, se=None, seed: int = 0) -> Limit:
+    """The limit of the sequence q(h) (any order of levels; se: the levels' standard errors,
+    0 when unknown)."""
+    h, q = np.asarray(h, float), np.asarray(q, float)
+    se = np.zeros_like(q) if se is None else np.asarray(se, float)
+    order = np.argsort(-h)               # coarse to fine
+    h, q, se = h[order], q[order], se[order]
+    if len(q) == 1:
+        return Limit(float(q[0]), float(se[0]), None, "one level", "a single level: no limit")
+    dq = np.diff(q)
+    noise = NOISE_Z * np.hypot(se[1:], se[:-1])
+    if abs(dq[-1]) <= noise[-1]:
+        # the finest two agree within their noise: settled; the limit is the mean of the
+        # finest levels that agree with the finest
+        k = len(q) - 2
+        while k > 0 and abs(q[k - 1] - q[-1]) <= NOISE_Z * np.hypot(se[k - 1], se[-1]):
+            k -= 1
+        w = _weights(se[k:], q)
+        v = float(np.sum(w * q[k:]) / np.sum(w))
+        u = float(max(1.0 / np.sqrt(np.sum(w)) if se[k:].any() else 0.0,
+                      np.std(q[k:], ddof=1) / np.sqrt(len(q) - k)))
+        return Limit(v, u, None, "settled",
+                     f"the finest {len(q) - k} levels agree within {NOISE_Z:g} standard errors")
+    signs = np.sign(dq[np.abs(dq) > noise])
+    if len(q) >= 3 and len(signs) and np.all(signs == signs[0]) and np.sign(dq[-1]) == signs[0]:
+        w = _weights(se, q)
+        v, C, p, _ = fit_order(h, q, w)
+        rng = np.random.default_rng(seed)
+        boot = [fit_order(h, q + rng.standard_normal(len(q)) * se, w)[0]
+                for _ in range(RESAMPLES if se.any() else 0)]
+        u = float(np.std(boot, ddof=1)) if boot else 0.0
+        # an order at the grid's edge is not resolved: the limit then leans on that edge
+        edge = p <= P_MIN + 1e-9 or p >= P_MAX - 1e-9
+        if len(q) == 3 or edge:   # three points determine p exactly: no check on the model
+            u = float(max(u, abs(v - q[-1]) * (0.5 if edge else 0.25)))
+        return Limit(v, u, p, "monotone",
+                     "order at the edge of [{:g}, {:g}]".format(P_MIN, P_MAX) if edge else "")
+    # two levels, or changes of both signs: no order; the finest level, its distance to the
+    # next one as the uncertainty
+    return Limit(float(q[-1]), float(max(abs(dq[-1]), se[-1])), None, "not monotone",
+                 "the level-to-level changes are of both signs beyond their noise"
+                 if len(q) >= 3 else "two levels: no order")
