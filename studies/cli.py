@@ -199,6 +199,23 @@ def _cmd_ensemble(args) -> int:
     return 0
 
 
+def _cmd_convergence(args) -> int:
+    from .convergence.analysis import measure
+    from .convergence.report import write_report
+    from .convergence.study import Spec, run_study
+    spec = Spec.load(args.spec)
+    if not args.report_only:
+        run_study(spec, args.out, knobs=args.knob, packings=not args.no_packings,
+                  members=args.members, archive=args.archive, dry_run=args.dry_run,
+                  log=lambda m: print(m, flush=True))
+    if args.dry_run:
+        return 0
+    md = write_report(measure(spec, args.out), args.out, doc=args.doc)
+    print(md.read_text())
+    print(f"report: {md}" + (f" and the block of {args.doc}" if args.doc else ""))
+    return 0
+
+
 def first_steps(base, steps: int) -> dict:
     """Overrides for a benchmark or an ensemble: the scene's first ``steps`` load steps (0: all)
     with the same increment size, and no figures, VTK or restart checkpoints."""
@@ -337,6 +354,27 @@ def build_parser() -> argparse.ArgumentParser:
                    "another machine (studies/ensembles/)")
     p.add_argument("--set", action="append", default=[], metavar="section.key=value")
     p.set_defaults(func=_cmd_ensemble)
+
+    p = sub.add_parser("convergence", help="refinement study of the reference's numerical "
+                       "knobs (tolerance, load step, DEM rate): levels x perturbed members, "
+                       "the packing scatter, limits and what accuracy costs (docs/convergence.md)")
+    p.add_argument("spec", help="the study's TOML file (studies/refinement/*.toml)")
+    p.add_argument("--out", required=True, help="folder: levels/POINT/member-KK, "
+                   "packings/POINT/member-00, convergence.md and its figures (finished runs "
+                   "are kept, interrupted ones resumed)")
+    p.add_argument("--archive", metavar="DIR", default=None, help="the run records' folder "
+                   "(default: the spec's archive): seeds --out, takes each finished run")
+    p.add_argument("--knob", nargs="+", metavar="NAME", help="only these knobs' sequences "
+                   "(no packings)")
+    p.add_argument("--members", type=int, default=None, help="members per level (default: "
+                   "the spec's)")
+    p.add_argument("--no-packings", action="store_true", help="no packing or RVE-size runs")
+    p.add_argument("--dry-run", action="store_true", help="list the runs, run none")
+    p.add_argument("--report-only", action="store_true",
+                   help="report the finished runs under --out, run nothing")
+    p.add_argument("--doc", metavar="PAGE", default=None, help="also write the report into "
+                   "this markdown page's block of the study (figures in its figures/)")
+    p.set_defaults(func=_cmd_convergence)
 
     p = sub.add_parser("compare", help="report: a candidate run against the perturbed "
                        "ensemble of the reference (exit 1 on FAIL)")

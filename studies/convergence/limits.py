@@ -40,19 +40,27 @@ class Limit:
         return abs(q - self.value), float(np.hypot(se, self.uncertainty))
 
 
+_GRID = np.linspace(P_MIN, P_MAX, 376)
+
+
 def fit_order(h, q, w=None) -> tuple[float, float, float, float]:
-    """(q*, C, p, weighted residual) of q = q* + C h^p, p on a grid (weights w = 1/s²)."""
+    """(q*, C, p, weighted residual) of q = q* + C h^p, p on a grid (weights w = 1/s²); q
+    may be (..., n) samples, fitted each on its own (arrays out)."""
     h, q = np.asarray(h, float), np.asarray(q, float)
-    w = np.ones_like(q) if w is None else np.asarray(w, float)
-    best = None
-    for p in np.linspace(P_MIN, P_MAX, 376):
-        A = np.column_stack([np.ones_like(h), h ** p])
-        sw = np.sqrt(w)
-        coef, *_ = np.linalg.lstsq(A * sw[:, None], q * sw, rcond=None)
-        r = float(np.sum(w * (A @ coef - q) ** 2))
-        if best is None or r < best[3] - 1e-15 * max(1.0, abs(r)):
-            best = (float(coef[0]), float(coef[1]), float(p), r)
-    return best
+    w = np.ones(q.shape[-1]) if w is None else np.asarray(w, float)
+    x = h[None, :] ** _GRID[:, None]                       # (P, n)
+    Sw, Sx, Sxx = w.sum(), x @ w, (x * x) @ w              # per p
+    Sy = q @ w                                             # (...,)
+    Sxy = (q * w) @ x.T                                    # (..., P)
+    det = Sw * Sxx - Sx ** 2
+    C = (Sw * Sxy - Sx * Sy[..., None]) / np.where(det > 0, det, np.inf)
+    a = (Sy[..., None] - C * Sx) / Sw
+    r = np.einsum("...pn,n->...p", (a[..., None] + C[..., None] * x - q[..., None, :]) ** 2, w)
+    k = np.argmin(r, axis=-1)
+    take = lambda m: np.take_along_axis(m, k[..., None], -1)[..., 0]   # noqa: E731
+    if q.ndim == 1:
+        return float(a[k]), float(C[k]), float(_GRID[k]), float(r[k])
+    return take(a), take(C), _GRID[k], take(r)
 
 
 def _weights(se, q) -> np.ndarray:
@@ -71,35 +79,36 @@ def limit(h, q, se=None, seed: int = 0) -> Limit:
     if len(q) == 1:
         return Limit(float(q[0]), float(se[0]), None, "one level", "a single level: no limit")
     dq = np.diff(q)
-    noise = NOISE_Z * np.hypot(se[1:], se[:-1])
-    if abs(dq[-1]) <= noise[-1]:
-        # the finest two agree within their noise: settled; the limit is the mean of the
-        # finest levels that agree with the finest
-        k = len(q) - 2
-        while k > 0 and abs(q[k - 1] - q[-1]) <= NOISE_Z * np.hypot(se[k - 1], se[-1]):
-            k -= 1
-        w = _weights(se[k:], q)
-        v = float(np.sum(w * q[k:]) / np.sum(w))
-        u = float(max(1.0 / np.sqrt(np.sum(w)) if se[k:].any() else 0.0,
-                      np.std(q[k:], ddof=1) / np.sqrt(len(q) - k)))
-        return Limit(v, u, None, "settled",
-                     f"the finest {len(q) - k} levels agree within {NOISE_Z:g} standard errors")
-    signs = np.sign(dq[np.abs(dq) > noise])
-    if len(q) >= 3 and len(signs) and np.all(signs == signs[0]) and np.sign(dq[-1]) == signs[0]:
+    beyond = np.abs(dq) > NOISE_Z * np.hypot(se[1:], se[:-1])
+    signs = np.sign(dq[beyond])
+    if not beyond.any():
+        # no change beyond the noise anywhere: settled; the levels' weighted mean
         w = _weights(se, q)
-        v, C, p, _ = fit_order(h, q, w)
+        v = float(np.sum(w * q) / np.sum(w))
+        u = float(max(1.0 / np.sqrt(np.sum(w)) if se.any() else 0.0,
+                      np.std(q, ddof=1) / np.sqrt(len(q))))
+        return Limit(v, u, None, "settled",
+                     f"no level-to-level change beyond {NOISE_Z:g} standard errors")
+    if len(q) < 3 or not np.all(signs == signs[0]):
+        # two levels, or changes of both signs: no order; the finest level, its distance to
+        # the next one as the uncertainty
+        return Limit(float(q[-1]), float(max(abs(dq[-1]), se[-1])), None, "not monotone",
+                     "the level-to-level changes are of both signs beyond their noise"
+                     if len(q) >= 3 else "two levels: no order")
+    w = _weights(se, q)
+    v, C, p, _ = fit_order(h, q, w)
+    u = 0.0
+    if se.any():
+        # the levels redrawn within their standard errors and refitted (order included): a
+        # noisy sequence's order, and so its limit, is only loosely known
         rng = np.random.default_rng(seed)
-        boot = [fit_order(h, q + rng.standard_normal(len(q)) * se, w)[0]
-                for _ in range(RESAMPLES if se.any() else 0)]
-        u = float(np.std(boot, ddof=1)) if boot else 0.0
-        # an order at the grid's edge is not resolved: the limit then leans on that edge
-        edge = p <= P_MIN + 1e-9 or p >= P_MAX - 1e-9
-        if len(q) == 3 or edge:   # three points determine p exactly: no check on the model
-            u = float(max(u, abs(v - q[-1]) * (0.5 if edge else 0.25)))
-        return Limit(v, u, p, "monotone",
-                     "order at the edge of [{:g}, {:g}]".format(P_MIN, P_MAX) if edge else "")
-    # two levels, or changes of both signs: no order; the finest level, its distance to the
-    # next one as the uncertainty
-    return Limit(float(q[-1]), float(max(abs(dq[-1]), se[-1])), None, "not monotone",
-                 "the level-to-level changes are of both signs beyond their noise"
-                 if len(q) >= 3 else "two levels: no order")
+        boot = fit_order(h, q + rng.standard_normal((RESAMPLES, len(q))) * se, w)[0]
+        lo, hi = np.percentile(boot, [15.87, 84.13])
+        u = float(0.5 * (hi - lo))
+    edge = p <= P_MIN + 1e-9 or p >= P_MAX - 1e-9
+    if len(q) == 3 or edge:   # three points fix p exactly: nothing checks the model
+        u = float(max(u, abs(v - q[-1]) * (0.5 if edge else 0.25)))
+    settled = abs(q[-1] - v) <= NOISE_Z * max(se[-1], u)
+    note = ("order at the edge of [{:g}, {:g}]".format(P_MIN, P_MAX) if edge else "")
+    return Limit(v, u, p, "settled" if settled else "monotone",
+                 note or ("the finest level is within its noise of the limit" if settled else ""))

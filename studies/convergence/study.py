@@ -45,9 +45,12 @@ class Point:
 
     values: tuple            # ((key, value), ...) in the spec's knob order
     extra: tuple = ()        # ((key, value), ...) of a packing run (seed, particles)
+    variant: str = ""        # a [variants] entry's name: the held point with its changes
 
     @property
     def name(self) -> str:
+        if self.variant:
+            return self.variant
         short = lambda k: k.split(".")[-1]   # noqa: E731
         return "_".join(f"{short(k)}={_fmt(v)}" for k, v in self.values + self.extra)
 
@@ -75,7 +78,7 @@ class Spec:
     seeds: tuple = ()
     particles: tuple = ()
     archive: Path | None = None
-    notes: dict = field(default_factory=dict)
+    variants: dict = field(default_factory=dict)   # name: overrides of the held point
 
     @classmethod
     def load(cls, path) -> "Spec":
@@ -124,7 +127,7 @@ class Spec:
                    int(raw.get("steps", 0)), members, dict(raw.get("set", {})), held, knobs,
                    tuple(pk.get("seeds", ())), tuple(pk.get("particles", ())),
                    (where / archive).resolve() if archive else None,
-                   dict(raw.get("notes", {})))
+                   {str(k): dict(v) for k, v in raw.get("variants", {}).items()})
 
     # ---- the study's points ---------------------------------------------------------
     def point(self, **change) -> Point:
@@ -135,6 +138,16 @@ class Spec:
     def sequence(self, knob: Knob) -> list[Point]:
         """The knob's levels, coarse to fine, the other knobs held."""
         return [self.point(**{knob.key: v}) for v in knob.levels]
+
+    def variant_points(self) -> list[Point]:
+        """The held point with each [variants] entry's changes (a solver variant judged
+        beside the sequences: its cost and its distance to the limits)."""
+        out = []
+        for name, change in self.variants.items():
+            base = dict(self.point().values)
+            base.update(change)
+            out.append(Point(tuple(base.items()), variant=name))
+        return out
 
     def packing_points(self) -> list[Point]:
         """The held setting at other packings and RVE sizes (the first seed and size are the
@@ -160,7 +173,8 @@ class Spec:
 
 
 def point_folder(root: Path, point: Point) -> Path:
-    return Path(root) / ("packings" if point.extra else "levels") / point.name
+    kind = "variants" if point.variant else "packings" if point.extra else "levels"
+    return Path(root) / kind / point.name
 
 
 def planned(spec: Spec, knobs: list[str] | None = None, packings: bool = True,
@@ -183,14 +197,16 @@ def planned(spec: Spec, knobs: list[str] | None = None, packings: bool = True,
                 points.append(p)
     runs = [(p, 0) for p in points]
     others = []
+    n0 = _held_particles(spec)
     if packings and not knobs:
-        n0 = _held_particles(spec)
         others = [p for p in spec.packing_points()
                   if not (p.extra[0][1] == spec.seeds[0] and p.extra[1][1] == n0)]
     # the yardstick (other packings at the held RVE size) right after each level's first
     # run: the first results a stopped study can be read against
     first = [p for p in others if p.extra[1][1] == n0]
+    variants = spec.variant_points() if not knobs else []
     return (runs + [(p, 0) for p in first] + [(p, k) for k in range(1, m) for p in points]
+            + [(p, k) for k in range(m) for p in variants]
             + [(p, 0) for p in others if p not in first])
 
 

@@ -1,0 +1,209 @@
+"""What a refinement study measured: per knob and level the quantities (mean ± standard error
+over the members), their limits (studies.convergence.limits), each level's distance to the
+limit in units of the packing scatter, and the cost; the settings that are converged enough.
+
+Quantities (compression positive, as the paper): the peak σ_a, the strain at the peak, the
+mean σ_a before the peak (the load-step ends up to the held point's peak) and after it, the
+volumetric strain at the last step; and two curves judged pointwise (each load-step end its own
+sequence and limit): σ_a before the peak (RMS distance, % of the peak) and ε_v (RMS, % strain).
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .limits import Limit, limit
+from .study import Knob, Point, Spec, point_folder
+
+SCALARS = {   # name: (label, unit)
+    "peak": ("peak σ_a", "kPa"),
+    "peak_strain": ("strain at the peak", "%"),
+    "pre_mean": ("mean σ_a before the peak", "kPa"),
+    "post_mean": ("mean σ_a after the peak", "kPa"),
+    "eps_v_last": ("ε_v at the last step", "%"),
+}
+CURVES = {
+    "sigma_a_pre": ("σ_a curve before the peak (RMS)", "% of peak"),
+    "eps_v": ("ε_v curve (RMS)", "% strain"),
+}
+
+
+@dataclass
+class Run:
+    """One finished run's curves at the load-step ends and its cost."""
+
+    folder: Path
+    strain: np.ndarray
+    sigma_a: np.ndarray      # kPa
+    eps_v: np.ndarray        # %
+    cost: dict
+
+    def scalars(self, split: int) -> dict[str, float]:
+        i = int(np.argmax(self.sigma_a))
+        post = self.sigma_a[split + 1:]
+        return {"peak": float(self.sigma_a[i]), "peak_strain": 100 * float(self.strain[i]),
+                "pre_mean": float(np.mean(self.sigma_a[:split + 1])),
+                "post_mean": float(np.mean(post)) if len(post) else float("nan"),
+                "eps_v_last": float(self.eps_v[-1])}
+
+
+def read_run(folder) -> Run | None:
+    """A finished run of the study (None if it has not finished)."""
+    from studies.ensemble import _finished, read_quantities, run_cost
+    folder = Path(folder)
+    if not _finished(folder):
+        return None
+    q = read_quantities(folder)
+    cost = run_cost(folder, q)
+    s = json.loads((folder / "summary.json").read_text())
+    cost["wall_seconds"] = s.get("wall_seconds")
+    cost["bounded_corrections"] = s.get("bounded_corrections")
+    return Run(folder, q.strain, q.sigma_a / 1e3, 100 * q.eps_v, cost)
+
+
+@dataclass
+class Level:
+    """One point of a sequence: its members' runs."""
+
+    point: Point
+    value: object
+    h: float
+    runs: list[Run]
+
+    def stat(self, name: str, split: int) -> tuple[float, float, np.ndarray]:
+        v = np.array([r.scalars(split)[name] for r in self.runs])
+        return float(np.mean(v)), _se(v), v
+
+    def curve(self, which: str) -> tuple[np.ndarray, np.ndarray]:
+        c = np.array([getattr(r, which) for r in self.runs])
+        return c.mean(axis=0), (c.std(axis=0, ddof=1) / np.sqrt(len(c)) if len(c) > 1
+                                else np.zeros(c.shape[1]))
+
+    def cost(self, key: str) -> dict | None:
+        from studies.ensemble import median_range
+        return median_range([r.cost for r in self.runs], key)
+
+    @property
+    def cut(self) -> bool:
+        return any(r.cost.get("cut_steps") for r in self.runs)
+
+
+def _se(v) -> float:
+    v = np.asarray(v, float)
+    return float(np.std(v, ddof=1) / np.sqrt(len(v))) if len(v) > 1 else 0.0
+
+
+@dataclass
+class Sequence:
+    knob: Knob
+    levels: list[Level]                     # coarse to fine, those with ≥ 1 finished run
+    limits: dict[str, Limit] = field(default_factory=dict)
+    curve_limits: dict[str, list[Limit]] = field(default_factory=dict)
+
+    def distance(self, level: Level, name: str, split: int) -> tuple[float, float]:
+        """|level − limit| and its standard deviation, in the quantity's unit."""
+        if name in CURVES:
+            mean, se = level.curve("sigma_a" if name == "sigma_a_pre" else "eps_v")
+            sl = slice(0, split + 1) if name == "sigma_a_pre" else slice(None)
+            lim = self.curve_limits[name]
+            d = np.array([mean[j] - lim[j].value for j in range(len(lim))])[sl]
+            u = np.array([np.hypot(se[j], lim[j].uncertainty) for j in range(len(lim))])[sl]
+            rms = float(np.sqrt(np.mean(d ** 2)))
+            return rms, float(np.sqrt(np.mean(u ** 2)))
+        m, se, _ = level.stat(name, split)
+        return self.limits[name].distance(m, se)
+
+
+@dataclass
+class Study:
+    spec: Spec
+    sequences: list[Sequence]
+    packings: dict[int, list[Run]]          # particles: the held point at each packing
+    split: int                              # load-step end of the held point's peak
+    peak: float                             # kPa, the held point's mean peak
+    held: Level | None = None               # the held point's members
+    variants: list[Level] = field(default_factory=list)
+
+    def overall_limit(self, name: str) -> tuple[float, float]:
+        """The quantity's limit with every knob refined (the knobs' corrections to the held
+        point add: each was measured with the others held) and its standard deviation."""
+        q0 = self.held.stat(name, self.split)[0]
+        v, u2 = q0, 0.0
+        for seq in self.sequences:
+            L = seq.limits.get(name)
+            if L is not None and L.kind != "one level":
+                v += L.value - q0
+                u2 += L.uncertainty ** 2
+        return v, float(np.sqrt(u2))
+
+    def scatter(self, particles: int | None = None) -> dict[str, float]:
+        """Per quantity the standard deviation over the packings (the yardstick)."""
+        runs = self.packings.get(particles or self.held_particles, [])
+        if len(runs) < 2:
+            return {}
+        out = {n: float(np.std([r.scalars(self.split)[n] for r in runs], ddof=1))
+               for n in SCALARS}
+        sig = np.array([r.sigma_a for r in runs])
+        ev = np.array([r.eps_v for r in runs])
+        out["sigma_a_pre"] = float(np.sqrt(np.mean(sig.std(axis=0, ddof=1)[:self.split + 1] ** 2)))
+        out["eps_v"] = float(np.sqrt(np.mean(ev.std(axis=0, ddof=1) ** 2)))
+        return out
+
+    @property
+    def held_particles(self) -> int:
+        from coupled.scene import load_scene
+        return int(load_scene(self.spec.scene, self.spec.set).rve.particles)
+
+
+def measure(spec: Spec, root) -> Study:
+    """The study's finished runs under ``root`` (a run folder or the archive) measured."""
+    from studies.ensemble import member_name
+    root = Path(root)
+
+    def runs_of(p: Point, members: int) -> list[Run]:
+        got = [read_run(point_folder(root, p) / member_name(k)) for k in range(members)]
+        return [r for r in got if r is not None]
+
+    held = runs_of(spec.point(), spec.members)
+    if not held:
+        raise ValueError(f"{root}: the held point {spec.point().name} has no finished run")
+    sig = np.mean([r.sigma_a for r in held], axis=0)
+    split = int(np.argmax(sig))
+    seqs = []
+    for kn in spec.knobs:
+        levels = [Level(p, v, kn.size(v), runs_of(p, spec.members))
+                  for p, v in zip(spec.sequence(kn), kn.levels)]
+        seqs.append(_limits(Sequence(kn, [lv for lv in levels if lv.runs]), split))
+    packings: dict[int, list[Run]] = {}
+    n0 = int(__import__("coupled.scene", fromlist=["load_scene"]).load_scene(
+        spec.scene, spec.set).rve.particles)
+    for p in spec.packing_points():
+        seed, n = p.extra[0][1], p.extra[1][1]
+        r = (held[0] if seed == spec.seeds[0] and n == n0
+             else read_run(point_folder(root, p) / member_name(0)))
+        if r is not None:
+            packings.setdefault(n, []).append(r)
+    variants = [Level(p, None, float("nan"), runs_of(p, spec.members))
+                for p in spec.variant_points()]
+    return Study(spec, seqs, packings, split, float(sig[split]),
+                 Level(spec.point(), None, float("nan"), held),
+                 [v for v in variants if v.runs])
+
+
+def _limits(seq: Sequence, split: int) -> Sequence:
+    lv = seq.levels
+    if not lv:
+        return seq
+    h = [x.h for x in lv]
+    for name in SCALARS:
+        stats = [x.stat(name, split) for x in lv]
+        seq.limits[name] = limit(h, [s[0] for s in stats], [s[1] for s in stats])
+    for name, which in (("sigma_a_pre", "sigma_a"), ("eps_v", "eps_v")):
+        curves = [x.curve(which) for x in lv]
+        n = min(len(c[0]) for c in curves)
+        seq.curve_limits[name] = [limit(h, [c[0][j] for c in curves], [c[1][j] for c in curves])
+                                  for j in range(n)]
+    return seq

@@ -1,0 +1,252 @@
+"""A refinement study's report: per knob the levels with quantities ± member scatter, cost
+and distance to the limit in units of the packing scatter; the limits; the setting that is
+converged enough; figures (each knob's sequences; error against cost, with the frontier)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .analysis import CURVES, SCALARS, Level, Sequence, Study
+
+HEADLINE = ("peak", "pre_mean", "post_mean", "peak_strain", "eps_v_last", "sigma_a_pre", "eps_v")
+
+
+def _fmt(x, nd=1):
+    return "—" if x is None or not np.isfinite(x) else f"{x:.{nd}f}"
+
+
+def level_cost(lv: Level) -> str:
+    d = lv.cost("dem_steps")
+    w = lv.cost("wall_seconds")
+    r = lv.cost("rounds")
+    return (f"{d['median'] / 1e3:.0f}k ({d['min'] / 1e3:.0f}–{d['max'] / 1e3:.0f}k)"
+            f" | {r['median']:.0f} | {w['median']:.0f}" if d and w and r else "—")
+
+
+def distances(study: Study, seq: Sequence, lv: Level) -> dict[str, tuple[float, float]]:
+    """Per quantity the level's distance to its knob's limit, in packing standard deviations
+    (value, its standard deviation)."""
+    sd = study.scatter()
+    out = {}
+    for name in HEADLINE:
+        if name not in sd or not sd[name] > 0:
+            continue
+        if name in SCALARS and name not in seq.limits:
+            continue
+        d, u = seq.distance(lv, name, study.split)
+        out[name] = (d / sd[name], u / sd[name])
+    return out
+
+
+def setting_error(study: Study, values: dict) -> dict[str, float]:
+    """A setting's summed distance to the limits (the knobs' distances add: each measured with
+    the others held), per quantity in packing standard deviations; NaN where a knob's level
+    has not been run."""
+    total = {n: 0.0 for n in HEADLINE}
+    for seq in study.sequences:
+        lv = next((x for x in seq.levels if x.value == values.get(seq.knob.key)), None)
+        d = distances(study, seq, lv) if lv else {}
+        for n in total:
+            total[n] += d.get(n, (float("nan"),))[0]
+    return total
+
+
+def lines(study: Study) -> list[str]:
+    sp, sd = study.spec, study.scatter()
+    out = [f"Study `{sp.path.name}`: scene `{sp.scene.name}` with {sp.set or {}}"
+           + (f", its first {sp.steps} load steps" if sp.steps else "")
+           + f"; {sp.members} members per level; held: "
+           + ", ".join(f"`{k}` = {v:g}" if isinstance(v, float) else f"`{k}` = {v}"
+                       for k, v in sp.held.items()) + ".", ""]
+    npk = len(study.packings.get(study.held_particles, []))
+    out += [f"**Yardstick** — standard deviation over {npk} packings at the held setting "
+            f"(member 0 of each; mean peak of the held point {study.peak:.1f} kPa):", "",
+            "| quantity | packing σ |", "|---|---|"]
+    for n in HEADLINE:
+        lab, unit = {**SCALARS, **CURVES}[n]
+        out.append(f"| {lab} | {_fmt(sd.get(n), 2)} {unit} |")
+    out.append("")
+    for seq in study.sequences:
+        kn = seq.knob
+        out += [f"### {kn.name} (`{kn.key}`)", "",
+                "| level | runs | peak σ_a (kPa) | pre-peak mean (kPa) | post-peak mean (kPa) "
+                "| ε_v last (%) | cut | DEM steps median (range) | rounds | wall s "
+                "| distance to the limit (packing σ): peak / pre / post / σ_a curve / ε_v curve |",
+                "|---|---|---|---|---|---|---|---|---|---|---|"]
+        for lv in seq.levels:
+            cells = []
+            for n in ("peak", "pre_mean", "post_mean", "eps_v_last"):
+                m, se, _ = lv.stat(n, study.split)
+                cells.append(f"{m:.{2 if n == 'eps_v_last' else 1}f} ± "
+                             f"{se:.{2 if n == 'eps_v_last' else 1}f}")
+            d = distances(study, seq, lv)
+            dist = " / ".join(_fmt(d.get(n, (None,))[0], 2)
+                              for n in ("peak", "pre_mean", "post_mean", "sigma_a_pre", "eps_v"))
+            out.append(f"| {lv.value:g} | {len(lv.runs)} | " + " | ".join(cells)
+                       + f" | {'yes' if lv.cut else 'no'} | {level_cost(lv)} | {dist} |")
+        out += ["", "| quantity | limit ± σ | order | kind |", "|---|---|---|---|"]
+        for n, L in seq.limits.items():
+            lab, unit = SCALARS[n]
+            out.append(f"| {lab} | {L.value:.2f} ± {L.uncertainty:.2f} {unit} | "
+                       f"{_fmt(L.order, 2) if L.order else '—'} | {L.kind}"
+                       + (f" ({L.note})" if L.note else "") + " |")
+        out.append("")
+    if study.variants:
+        out += _variant_lines(study)
+    return out
+
+
+def _variant_lines(study: Study) -> list[str]:
+    """Each [variants] entry beside the held point: its quantities, cost and distance to the
+    overall limit (every knob refined), in packing standard deviations."""
+    sd = study.scatter()
+    names = ("peak", "pre_mean", "post_mean")
+    out = ["### Variants of the held point", "",
+           "| run | changes | runs | peak σ_a (kPa) | pre-peak mean | post-peak mean | cut "
+           "| DEM steps median (range) | rounds | wall s | distance to the limit (packing σ): "
+           "peak / pre / post |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for lv in [study.held] + study.variants:
+        change = (", ".join(f"`{k}` = {v}" for k, v in study.spec.variants[lv.point.variant].items())
+                  if lv.point.variant else "the held point")
+        cells, dist = [], []
+        for n in names:
+            m, se, _ = lv.stat(n, study.split)
+            cells.append(f"{m:.1f} ± {se:.1f}")
+            v, _ = study.overall_limit(n)
+            dist.append(_fmt(abs(m - v) / sd[n], 2) if sd.get(n) else "—")
+        out.append(f"| {lv.point.variant or 'held'} | {change} | {len(lv.runs)} | "
+                   + " | ".join(cells) + f" | {'yes' if lv.cut else 'no'} | {level_cost(lv)} | "
+                   + " / ".join(dist) + " |")
+    return out + [""]
+
+
+def figures(study: Study, out) -> list[Path]:
+    """Per knob the scalars against h (members, level means, the limit's band, the packing
+    band) — ``convergence_<study>_<knob>.png`` — and the error-cost plane with its frontier
+    (``convergence_<study>_frontier.png``)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    made = []
+    sd = study.scatter()
+    stem = study.spec.path.stem
+    names = ("peak", "pre_mean", "post_mean", "eps_v_last")
+    for seq in study.sequences:
+        fig, axes = plt.subplots(1, len(names), figsize=(4.0 * len(names), 3.4))
+        for ax, n in zip(axes, names):
+            h = [lv.h for lv in seq.levels]
+            for lv in seq.levels:
+                _, _, v = lv.stat(n, study.split)
+                ax.plot([lv.h] * len(v), v, "o", color="0.6", ms=3)
+            m = [lv.stat(n, study.split)[0] for lv in seq.levels]
+            se = [lv.stat(n, study.split)[1] for lv in seq.levels]
+            ax.errorbar(h, m, yerr=se, fmt="s-", color="C0", capsize=3, label="level mean ± se")
+            L = seq.limits.get(n)
+            if L is not None:
+                ax.axhspan(L.value - L.uncertainty, L.value + L.uncertainty, color="C1",
+                           alpha=0.3, label=f"limit ({L.kind})")
+                if n in sd:
+                    ax.axhspan(L.value - sd[n], L.value + sd[n], color="C2", alpha=0.12,
+                               label="± packing σ")
+            ax.set_xscale("log")
+            ax.set_xlabel(f"h ({seq.knob.key}{'' if seq.knob.h == 'value' else ' ⁻¹'})")
+            ax.set_title(f"{SCALARS[n][0]} ({SCALARS[n][1]})", fontsize=9)
+        axes[0].legend(fontsize=7)
+        fig.suptitle(f"{stem}: {seq.knob.name}", fontsize=10)
+        fig.tight_layout()
+        p = out / f"convergence_{stem}_{seq.knob.name}.png"
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        made.append(p)
+    pts = frontier_points(study)
+    if pts:
+        fig, ax = plt.subplots(figsize=(6, 4.5))
+        for i, seq in enumerate(study.sequences):
+            xs = [(c, e) for name, c, e, kn in pts if kn == seq.knob.name]
+            if xs:
+                ax.plot(*zip(*xs), "o-", color=f"C{i}", label=seq.knob.name)
+        front = pareto([(c, e) for _, c, e, _ in pts])
+        ax.step(*zip(*front), where="post", color="k", lw=1, label="frontier")
+        if "peak" in sd:
+            ax.axhline(100 * sd["peak"] / study.peak, color="C2", ls="--",
+                       label="packing σ of the peak")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("DEM steps per run (median over members)")
+        ax.set_ylabel("peak σ_a: distance to the limit (% of the peak)")
+        ax.legend(fontsize=8)
+        ax.set_title(f"{stem}: what accuracy costs", fontsize=10)
+        fig.tight_layout()
+        p = out / f"convergence_{stem}_frontier.png"
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        made.append(p)
+    return made
+
+
+def frontier_points(study: Study) -> list[tuple[str, float, float, str]]:
+    """(setting, DEM steps, peak error % of the peak, knob) of every level: the error of a
+    setting is its knobs' summed distance to their limits (the held knobs' included)."""
+    pts = []
+    held = {kn.knob.key: study.spec.held[kn.knob.key] for kn in study.sequences}
+    for seq in study.sequences:
+        for lv in seq.levels:
+            values = {**held, seq.knob.key: lv.value}
+            err = 0.0
+            for s2 in study.sequences:
+                l2 = next((x for x in s2.levels if x.value == values[s2.knob.key]), None)
+                if l2 is None or "peak" not in s2.limits:
+                    err = float("nan")
+                    break
+                err += s2.distance(l2, "peak", study.split)[0]
+            c = lv.cost("dem_steps")
+            if c and np.isfinite(err):
+                pts.append((lv.point.name, c["median"], max(100 * err / study.peak, 1e-3),
+                            seq.knob.name))
+    return pts
+
+
+def pareto(points):
+    """The lower-left frontier of (cost, error) points, by cost."""
+    front, best = [], np.inf
+    for c, e in sorted(points):
+        if e < best:
+            front.append((c, e))
+            best = e
+    return front
+
+
+BLOCK = "<!-- convergence:{} -->", "<!-- /convergence:{} -->"
+
+
+def write_report(study: Study, out, doc=None, figures_dir=None) -> Path:
+    """``out/convergence.md`` (tables, the figures beside it); with ``doc`` the same text
+    also replaces that page's block of this study (between BLOCK's markers; appended when
+    the page has none), its figures in ``figures_dir``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    body = lines(study)
+    figs = figures(study, out)
+    md = out / "convergence.md"
+    md.write_text("\n".join(body + [f"![{p.stem}]({p.name})" for p in figs]) + "\n")
+    if doc:
+        doc = Path(doc)
+        fdir = Path(figures_dir or doc.parent / "figures")
+        fdir.mkdir(parents=True, exist_ok=True)
+        rel = [Path(p.name) for p in figures(study, fdir)]
+        import os
+        prefix = Path(os.path.relpath(fdir, doc.parent))
+        stem = study.spec.path.stem
+        start, end = (m.format(stem) for m in BLOCK)
+        block = "\n".join([start, *body, *(f"![{p.stem}]({prefix / p})" for p in rel), end])
+        text = doc.read_text() if doc.exists() else ""
+        if start in text and end in text:
+            head, rest = text.split(start, 1)
+            text = head + block + rest.split(end, 1)[1]
+        else:
+            text = text.rstrip("\n") + ("\n\n" if text else "") + block + "\n"
+        doc.write_text(text)
+    return md
