@@ -5,7 +5,7 @@ limit in units of the packing scatter, and the cost; the settings that are conve
 Quantities (compression positive, as the paper): the peak σ_a, the strain at the peak, the
 mean σ_a before the peak (the load-step ends up to the held point's peak) and after it, the
 volumetric strain at the last step; and two curves judged pointwise (each load-step end its own
-sequence and limit): σ_a before the peak (RMS distance, % of the peak) and ε_v (RMS, % strain).
+sequence and limit): σ_a before the peak (RMS distance, kPa) and ε_v (RMS, % strain).
 """
 from __future__ import annotations
 
@@ -26,7 +26,7 @@ SCALARS = {   # name: (label, unit)
     "eps_v_last": ("ε_v at the last step", "%"),
 }
 CURVES = {
-    "sigma_a_pre": ("σ_a curve before the peak (RMS)", "% of peak"),
+    "sigma_a_pre": ("σ_a curve before the peak (RMS)", "kPa"),
     "eps_v": ("ε_v curve (RMS)", "% strain"),
 }
 

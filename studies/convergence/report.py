@@ -94,6 +94,8 @@ def lines(study: Study) -> list[str]:
         out.append("")
     if study.variants:
         out += _variant_lines(study)
+    if study.scatter():
+        out += ["### What accuracy costs", ""] + cheapest_lines(study)
     return out
 
 
@@ -185,6 +187,67 @@ def figures(study: Study, out) -> list[Path]:
         plt.close(fig)
         made.append(p)
     return made
+
+
+TARGETS = (10.0, 5.0, 2.0, 1.0)
+"""Peak errors (% of the peak) the cheapest-setting table answers for."""
+
+
+def settings(study: Study) -> list[dict]:
+    """Every run setting (each knob's levels, the others held; the variants): its summed
+    distance to the limits per quantity (packing σ), the peak's in % of the peak, and cost."""
+    sd = study.scatter()
+    held = {seq.knob.key: study.spec.held[seq.knob.key] for seq in study.sequences}
+    rows, seen = [], set()
+    for seq in study.sequences:
+        for lv in seq.levels:
+            if lv.point.name in seen:
+                continue
+            seen.add(lv.point.name)
+            values = {**held, seq.knob.key: lv.value}
+            err = setting_error(study, values)
+            peak_u = 0.0
+            for s2 in study.sequences:
+                l2 = next((x for x in s2.levels if x.value == values[s2.knob.key]), None)
+                if l2 is not None and "peak" in s2.limits:
+                    peak_u += s2.distance(l2, "peak", study.split)[1] ** 2
+            rows.append({"setting": values, "level": lv, "error": err,
+                         "peak_pct": 100 * err["peak"] * sd.get("peak", np.nan) / study.peak,
+                         "peak_pct_u": 100 * np.sqrt(peak_u) / study.peak})
+    return rows
+
+
+def cheapest_lines(study: Study) -> list[str]:
+    """The cheapest run setting whose peak is within each target of the limit, and the
+    settings converged enough (every quantity's summed distance ≤ 1 packing σ)."""
+    rows = [r for r in settings(study) if r["level"].cost("dem_steps")]
+    cost = lambda r: r["level"].cost("dem_steps")["median"]   # noqa: E731
+    out = ["| peak within | cheapest setting | its peak error (% of the peak) | DEM steps "
+           "(median) | wall s |", "|---|---|---|---|---|"]
+    for t in TARGETS:
+        ok = [r for r in rows if np.isfinite(r["peak_pct"]) and r["peak_pct"] <= t]
+        if not ok:
+            out.append(f"| {t:g} % | none run | | | |")
+            continue
+        r = min(ok, key=cost)
+        out.append(f"| {t:g} % | {_setting_text(r['setting'])} | {r['peak_pct']:.2f} ± "
+                   f"{r['peak_pct_u']:.2f} | {cost(r) / 1e3:.0f}k | "
+                   f"{r['level'].cost('wall_seconds')['median']:.0f} |")
+    out += ["", "Converged enough (every quantity's summed distance to the limits ≤ 1 "
+            "packing σ):", ""]
+    enough = [r for r in rows if all(np.isfinite(v) and v <= 1.0 for v in r["error"].values())]
+    for r in sorted(enough, key=cost):
+        worst = max(r["error"], key=r["error"].get)
+        out.append(f"- {_setting_text(r['setting'])}: {cost(r) / 1e3:.0f}k DEM steps; worst "
+                   f"{worst} at {r['error'][worst]:.2f} packing σ")
+    if not enough:
+        out.append("- none of the run settings")
+    return out + [""]
+
+
+def _setting_text(values: dict) -> str:
+    return ", ".join(f"{k.split('.')[-1]} {v:g}" if isinstance(v, float) else
+                     f"{k.split('.')[-1]} {v}" for k, v in values.items())
 
 
 def frontier_points(study: Study) -> list[tuple[str, float, float, str]]:
