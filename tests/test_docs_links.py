@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parents[1]
 # Targets another branch is writing right now. A link to one of these may point to a file
 # that does not exist yet on this branch; every other missing target fails. Remove an
 # entry once its page is merged.
-PENDING = {"docs/convergence.md"}
+PENDING: set[str] = set()
 
 RESULTS_MAX_LINES = 400
 
@@ -183,14 +183,13 @@ def test_the_checker_finds_what_is_broken(tmp_path, monkeypatch):
     page = tmp_path / "docs" / "b.md"
     page.write_text("[ok](a.md#its-part) [anchor](a.md#nope) [file](c.md) "
                     "![img](figures/x.png) [web](https://example.org/x.md) "
-                    "[pending](convergence.md) [shared](../../shared/x.md) "
+                    "[shared](../../shared/x.md) "
                     "[out](../../elsewhere.md) `[code](c.md)`\n")
     found = "\n".join(broken_links([page]))
     assert "a.md#nope" in found and "c.md: no such file" in found
     assert "figures/x.png" in found
     assert "../shared/" in found and "leaves the repository" in found
     assert "its-part" not in found and "example.org" not in found
-    assert "convergence.md" not in found            # PENDING
     assert sum("c.md" in p for p in found.splitlines()) == 1   # not the one in code
 
 
