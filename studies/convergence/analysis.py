@@ -52,9 +52,10 @@ class Run:
 
 def read_run(folder) -> Run | None:
     """A finished run of the study (None if it has not finished)."""
-    from studies.ensemble import _finished, read_quantities, run_cost
+    from studies.ensemble import read_quantities, run_cost
     folder = Path(folder)
-    if not _finished(folder):
+    summary = folder / "summary.json"
+    if not summary.exists() or not json.loads(summary.read_text()).get("completed"):
         return None
     q = read_quantities(folder)
     cost = run_cost(folder, q)
