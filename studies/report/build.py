@@ -123,8 +123,10 @@ def report(run_dirs, out, rve_ref: bool = True, results_md=None,
         old.unlink()
     reports = [analyse(r, out, figdir, microstructure=microstructure, log=log) for r in runs]
     curves, refs = _curves(runs, out, figdir, rve_ref, log)
+    from ..localization.report import localization_section   # [] without localization runs
     text = report_markdown(runs, reports, curves, refs, rve_ref, out,
-                           paper_table(reports), findings(reports))
+                           paper_table(reports), findings(reports),
+                           extra=localization_section(reports, out, figdir, log=log))
     (out / "report.md").write_text(text)
     (out / "report.html").write_text(markdown_to_html(text, out, title="Section 4 report"))
     if results_md:

@@ -206,9 +206,10 @@ def curves_lines(curves, refs, rve_ref: bool, out: Path) -> list[str]:
 
 
 def report_markdown(runs, reports, curves, refs, rve_ref: bool, out: Path,
-                    paper_rows: list[str], finding_lines: list[str]) -> str:
+                    paper_rows: list[str], finding_lines: list[str], extra=()) -> str:
     """The whole report.md: curves, the paper's numbers (``paper_rows``), its findings
-    (``finding_lines``), the runs table and one section per run."""
+    (``finding_lines``), the ``extra`` sections' lines (the localization section), the runs
+    table and one section per run."""
     md = [f"# {TITLE}", "",
           "Runs: " + ", ".join(f"`{r.dir}`" for r in runs) + ". Compression positive "
           "(σ_a nominal = top force / initial top area; p = −tr σ/3; ε_v = −tr ε).", ""]
@@ -228,6 +229,7 @@ def report_markdown(runs, reports, curves, refs, rve_ref: bool, out: Path,
            f"points are. A field with max/median ε_q < {DIFFUSE_RATIO} is called diffuse (no band).", ""]
     md += ["## Qualitative findings of the paper, checked", ""]
     md += finding_lines
+    md += ["", *extra] if extra else []
     md += ["", "## Runs", ""]
     md += runs_table(reports)
     md += [""]

@@ -1,0 +1,161 @@
+"""One localization run: projected, run (resumably), measured, and its record archived.
+
+The run goes through :func:`studies.ensemble.run_one` (kept when finished, resumed from its
+checkpoint when interrupted, refused over an archived record of another scene), the record
+through :func:`studies.ensemble.archive_run` plus what this study adds: the run's PNG figures
+(``figures/``: its own contours and the study's plane contours), ``localization.json`` and
+``localization.md`` (the measurement and the theories) and the pure-RVE element test the
+theories come from (``rve_reference/<path>/``, ~100 kB). Never the RVE log, the checkpoints or
+the VTK files.
+"""
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from pathlib import Path
+
+from coupled.errors import UserError
+
+HERE = Path(__file__).resolve().parent
+REPO = HERE.parents[1]
+SCENES = REPO / "studies" / "scenes" / "localization"
+RECORDS = HERE / "records"
+RUNS = Path("runs") / "localization"
+RECORD_EXTRA = ("localization.json", "localization.md")
+
+
+def scene_names() -> list[str]:
+    return sorted(p.stem for p in SCENES.glob("*.toml"))
+
+
+def scene_path(name: str) -> Path:
+    p = SCENES / f"{name}.toml"
+    if not p.exists():
+        raise UserError(f"no localization scene {name!r} ({SCENES})",
+                        f"one of: {', '.join(scene_names())}; or --scene PATH")
+    return p
+
+
+def projection_lines(scene_path, speed: float | None = None, log=print) -> list[str]:
+    """The projected time of the scene at the measured (or given) DEM speed."""
+    from coupled.scene import load_scene
+    from .projection import measure_speed, project
+    scene = load_scene(scene_path)
+    if scene.material.kind != "dem":
+        return ["projection: no DEM (material.kind is not dem)"]
+    if speed is None:
+        t0 = time.perf_counter()
+        speed = measure_speed(scene_path)
+        log(f"measured the DEM speed on the scene's packing in {time.perf_counter() - t0:.1f} s")
+    return project(scene, speed).lines()
+
+
+def analyse(folder, log=print, element_test: bool = True) -> dict:
+    """The finished run in ``folder`` measured: its band (3D and the three planes) and the
+    theories from the element test of its packing and path (made, or found cached, in
+    ``folder/rve_reference``); ``localization.json``, ``localization.md`` and the plane
+    contours (``figures/localization_*.png``) written into the folder."""
+    from studies.report.runs import assign_slugs, load_run
+    from studies.rve_reference import make_references
+    from .figures import plane_figures
+    from .measure import measure_run
+    from .report import section_lines
+    from .theory import angles_from_element_test
+    folder = Path(folder)
+    run = load_run(folder)
+    assign_slugs([run])
+    m = measure_run(run)
+    if m is None:
+        raise UserError(f"{folder}: the run stored no ε_q field", "add eps_q to outputs.fields")
+    m["theory"] = None
+    if element_test:
+        made = make_references([run], folder, log=log)
+        if made:
+            m["theory"] = angles_from_element_test(made[0][0])
+    figs = plane_figures(run, m, folder / "figures")
+    (folder / "localization.json").write_text(json.dumps(m, indent=1, default=_json) + "\n")
+    lines = section_lines([(run.label, m, m["theory"])],
+                          [(f"{run.label}: {p.stem}", p.relative_to(folder)) for p in figs])
+    (folder / "localization.md").write_text(
+        "\n".join([f"# Localization of {run.label}", "", f"`{folder}`", "", *lines[2:]]) + "\n")
+    return m
+
+
+def archive(folder, dest) -> Path:
+    """What :func:`studies.ensemble.archive_run` does not copy of a finished localization
+    run: its PNG figures, the study's files and the element test (``dest`` exists: the run's
+    record went there first)."""
+    folder, dest = Path(folder), Path(dest)
+    (dest / "figures").mkdir(parents=True, exist_ok=True)
+    for f in sorted((folder / "figures").glob("*.png")):
+        shutil.copy2(f, dest / "figures" / f.name)
+    for name in RECORD_EXTRA:
+        if (folder / name).exists():
+            shutil.copy2(folder / name, dest / name)
+    for ref in sorted((folder / "rve_reference").glob("*/reference.json")):
+        target = dest / "rve_reference" / ref.parent.name
+        target.mkdir(parents=True, exist_ok=True)
+        for f in ref.parent.iterdir():
+            if f.is_file():
+                shutil.copy2(f, target / f.name)
+    return dest
+
+
+def readme_row(name: str, command: str, folder) -> str:
+    """The record's row of studies/localization/README.md: name, command, what it took."""
+    s = json.loads((Path(folder) / "summary.json").read_text())
+    work = Path(folder) / "log_work.json"
+    dem = json.loads(work.read_text())["dem_steps"] if work.exists() else s.get("dem_steps")
+    code = (s.get("code") or {}).get("commit") or "–"
+    return (f"| `{name}` | `{command}` | {s['wall_seconds'] / 60:.0f} min wall "
+            f"({s['steps']} load steps, {s['committed_substeps']} committed sub-steps, "
+            f"{s.get('cut_steps', 0)} cut; {dem:,} DEM steps) | {str(code)[:10]} |")
+
+
+def run(name: str, scene, out, archive_to=None, speed: float | None = None,
+        command: str = "", log=print) -> dict:
+    """Project, run (or resume, or keep), measure and archive one localization run: the
+    measurement, or {} when the run did not complete."""
+    from studies.ensemble import _finished, run_one
+    scene, out = Path(scene), Path(out)
+    for line in projection_lines(scene, speed, log=log):
+        log(line)
+    run_one(scene, out, {}, log=log, label=name, archive=archive_to)
+    if not _finished(out):
+        log(f"{name}: the run did not complete; run the same command again to resume it")
+        return {}
+    m = analyse(out, log=log)
+    for line in summary_lines(m):
+        log(line)
+    if archive_to:
+        archive(out, archive_to)
+        log(f"{name}: record in {archive_to}; its row of studies/localization/README.md:")
+        log(readme_row(name, command, out))
+    return m
+
+
+def summary_lines(m: dict) -> list[str]:
+    """What the run printed at its end: per plane the band angle, width and the theories."""
+    th = m.get("theory")
+    out = [f"band at step {m['step']} (ε_a = {100 * m['axial_strain']:.2f} %):"]
+    from .report import _deg, _num
+    for key, b in [("3D", m["band"])] + [(k, v) for k, v in m["planes"].items() if v]:
+        out.append(f"  {key:8s} θ = {_deg(b['angle'], b['angle_step'])}, width "
+                   f"{_num(b['width_el'], b['width_el_step'], 2)} h, ε_q in/out "
+                   f"{_num(b['eps_q_in'])}/{_num(b['eps_q_out'])}"
+                   + (" (diffuse)" if b["diffuse"] else ""))
+    if th:
+        out.append(f"  theories (φ = {th['phi']:.1f}°, ψ = {th['psi']:.1f}°): Mohr–Coulomb "
+                   f"{th['mohr_coulomb']:.1f}°, Roscoe {th['roscoe']:.1f}°, Arthur "
+                   f"{th['arthur']:.1f}°")
+    return out
+
+
+def _json(x):
+    import numpy as np
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, (np.floating, np.integer, np.bool_)):
+        return x.item()
+    return str(x)
