@@ -14,6 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from studies.localization.synthetic import band_field, cube_gauss_points, unit
+from studies.localization.synthetic import trace as trace_angle
+
 REPO = Path(__file__).resolve().parents[1]
 H = 0.0125   # the element edge of the 4 x 4 x 8 cube
 
@@ -21,33 +24,7 @@ H = 0.0125   # the element edge of the 4 x 4 x 8 cube
 @pytest.fixture(scope="module")
 def mesh():
     """Gauss points (reference = deformed) of the 4 x 4 x 8 cube, its bounds, edges."""
-    from coupled.fem.mesh import cube_mesh
-    from studies.report.runs import gauss_coordinates
-    spec = cube_mesh(size=(0.05, 0.05, 0.1), elements=(4, 4, 8))
-    xyz = gauss_coordinates(spec, spec.nodes)
-    lo, hi = spec.nodes.min(0), spec.nodes.max(0)
-    return xyz, lo, hi, (hi - lo) / np.array([4, 4, 8])
-
-
-def unit(dip, azimuth):
-    d, a = math.radians(dip), math.radians(azimuth)
-    return np.array([math.sin(d) * math.cos(a), math.sin(d) * math.sin(a), math.cos(d)])
-
-
-def band_field(xyz, normal, width, centre, profile="gauss"):
-    """ε_q of a band of ``width`` (m) around the plane through ``centre`` with ``normal``:
-    a smooth profile (as an interpolated DEM field), or a top hat (the width is exact)."""
-    d = (xyz - centre) @ normal
-    if profile == "hat":   # the tiny slope orders the ties by the distance to the plane
-        return 0.02 + 0.3 * (np.abs(d) < width / 2) + 1e-3 * np.exp(-(d / 0.01) ** 2)
-    return 0.02 + 0.3 * np.exp(-0.5 * (d / (width / 2.5)) ** 2)
-
-
-def trace_angle(normal, axis):
-    """The known angle of the plane's trace on a vertical plane (horizontal axis ``axis``)
-    to the horizontal, and its in-plane width factor (in-plane width = width / factor)."""
-    a, b = abs(normal @ axis), abs(normal[2])
-    return math.degrees(math.atan2(a, b)), math.hypot(a, b)
+    return cube_gauss_points((4, 4, 8))
 
 
 # ------------------------------------------------------------------------- band measurement
@@ -124,11 +101,72 @@ def test_conjugate_bands_found_in_an_x_not_in_one_band(mesh):
     assert not one["conjugate"] and "shares" in one["why"]
 
 
+def test_the_fits_error_over_many_planes_is_bounded():
+    """What the records' resolution does not say: over synthetic planes the 4 x 4 x 8 fit
+    reads a band a little steep (the PCA of a band clipped by the side faces), a few degrees
+    at most in 3D, and more than the one-point resolution."""
+    from studies.localization.synthetic import estimator_error
+    err = estimator_error((4, 4, 8), trials=30)
+    assert 0 < err["3d"]["mean"] < 2.5 and err["3d"]["max"] < 4.0
+    assert all(err[k]["rms"] < 4.0 for k in ("xz", "yz", "diagonal"))
+    assert all(err[k]["resolution_median"] < err[k]["rms"] for k in err)
+
+
 def test_a_uniform_field_is_diffuse(mesh):
     from studies.localization.measure import band_3d
     xyz, *_ = mesh
     e = 0.05 + 0.01 * np.random.default_rng(0).uniform(size=len(xyz))
     assert band_3d(xyz, e, None, "cte", H)["diffuse"]
+
+
+def synthetic_measurement(mesh, test, e, weak=False):
+    """A measure_run-like record of a synthetic field (no run): what the section reads."""
+    from studies.localization.measure import measure_field
+    xyz, lo, hi, h = mesh
+    pts = {"eps_v": -0.05, "eps_q": 0.3, "q_peak": 2.5e5, "q_final": 1.2e5, "gp": 0,
+           "xyz": [0, 0, 0]}
+    return {"run": f"synthetic-{test}", "test": test, "weak": weak, "elements": [4, 4, 8],
+            "size": [0.05, 0.05, 0.1], "step": 33, "axial_strain": 0.06, "completed": True,
+            "curve": {"peak": 3e5, "peak_strain": 0.015, "min": 1e5, "min_strain": -0.003,
+                      "residual": 2e5},
+            "eps_q": {"max": float(e.max())},
+            **measure_field(xyz, xyz, e, e / 10, test, lo, hi, h),
+            "points": {"inside": pts, "outside": pts, "away_from_platens": True}}
+
+
+def test_the_section_checks_the_papers_findings(mesh):
+    """Synthetic runs as the paper found them (CTC steeper than PBC, PBC an X, CTE uniform):
+    each finding holds; without the runs, each is "not run"."""
+    from studies.localization.report import findings, section_lines
+    from studies.localization.theory import orientations
+    xyz, lo, hi, _ = mesh
+    c = (lo + hi) / 2
+    ctc = band_field(xyz, unit(62, 0), H, c)     # dipping towards x: steepest on x–z
+    pbc = 0.02 + np.maximum(band_field(xyz, unit(55, 0), H, c),
+                            band_field(xyz, unit(55, 180), H, c)) - 0.02
+    cte = 0.05 + 0.01 * np.random.default_rng(0).uniform(size=len(xyz))
+    items = [(f"synthetic-{t}", synthetic_measurement(mesh, t, e),
+              {"path": t, "particles": 300, "strain": 0.06, "phi": 34.0, "psi": 12.0,
+               "phi_strain": 0.015, "psi_strain": 0.01, "stress_ratio_peak": 0.56,
+               "element_test": "synthetic", **orientations(34.0, 12.0)})
+             for t, e in (("ctc", ctc), ("pbc", pbc), ("cte", cte))]
+    lines = findings(items)
+    assert all(": holds:" in line for line in lines), lines
+    assert "PBC 5" in lines[0] and "(conjugate pair's mean)" in lines[0]
+    md = "\n".join(section_lines(items))
+    assert "| synthetic-ctc | x–z surface (y = 0) |" in md
+    assert "Mohr–Coulomb 45° + φ/2" in md and "| 62.0° | 51.0° | 56.5° |" in md
+    assert "(conjugate pair; one plane:" in md and "| conjugate bands |" in md
+    assert "| q at point A: peak, final | peak q 255 kPa, residual 118 kPa" in md
+    assert all(": not run" in line for line in findings([]))
+    # a band dipping towards a corner reads steeper on the diagonal than on either face
+    corner = synthetic_measurement(mesh, "ctc", band_field(xyz, unit(62, 45), H, c))
+    assert ": does not hold:" in findings([("corner", corner, None)])[1]
+    # CTE with a band is not diffuse; PBC with one band has no conjugate pair
+    one = synthetic_measurement(mesh, "pbc", band_field(xyz, unit(55, 0), H, c))
+    banded = synthetic_measurement(mesh, "cte", band_field(xyz, unit(30, 0), H, c))
+    lines = findings([("one", one, None), ("banded", banded, None)])
+    assert ": does not hold:" in lines[2] and ": does not hold:" in lines[3]
 
 
 # ---------------------------------------------------------------------------------- theory

@@ -39,8 +39,12 @@ PLANE_LABEL = {"xz": "x–z surface plane (y = 0 face)",
 CONJUGATE_MIN_SHARE = 0.25     # each plane holds at least this share of the band's ε_q
 CONJUGATE_DIP = (15.0, 75.0)   # each plane's dip from the horizontal within this range
 CONJUGATE_DIP_DIFF = 15.0      # the two dips differ by at most this (degrees)
-CONJUGATE_GAIN = 0.5           # the two planes' residual at most this × the one plane's
-PLANAR = 0.3                   # a cluster is planar when λ_min/λ_mid (2D: λ_min/λ_max) ≤ this
+# the two planes' residual at most this × the one plane's, each plane planar: a synthetic X
+# on the 4 x 4 x 8 Gauss points, with noise up to 10 % of the band's ε_q, leaves ≤ 0.07 and
+# λ_min/λ_mid ≤ 0.044; what fooled looser bounds: two parallel strips (0.22), one band's
+# horizontal trace (0.38), uniform noise (0.31, λ ratio 0.06-0.12)
+CONJUGATE_GAIN = 0.15
+PLANAR = 0.1                   # a cluster is planar when λ_min/λ_mid (2D: λ_min/λ_max) ≤ this
 IN_PLANE_Y = 0.35              # a plane contains the y axis when |n_y| ≤ this (~20°)
 
 
@@ -90,13 +94,24 @@ def _embedded(s, z) -> np.ndarray:
     return np.stack([s, np.zeros_like(s), z], axis=1)
 
 
+def thickness_variance(xyz, eps_q, fit) -> float:
+    """ε_q-weighted variance of the band points' (``fit["selected"]``) distance to the
+    fitted plane (a uniform slab of width w has w²/12): band_geometry's width rule, for a
+    line of a plane's slab (band_geometry itself serves the 3D plane)."""
+    sel = fit["selected"]
+    if sel.sum() < 4:
+        return float("nan")
+    d = (np.asarray(xyz)[sel] - fit["centre"]) @ fit["normal"]
+    w = np.asarray(eps_q)[sel]
+    return float((w * d * d).sum() / w.sum())
+
+
 def fit_line(s, z, eps_q, test: str, points: int | None = None) -> dict:
     """The band's trace on a plane: fit_band's selection (top-20 % ε_q, or the ``points``
     highest) and diffuse verdict, a line through their ε_q-weighted centre along their
     principal axis in (s, z). ``angle_to_minor``: to the horizontal (CTC, PBC) or the
     vertical (CTE), as fit_band measures it; ``dip`` from the horizontal; the width
     √(12 λ) of the ε_q-weighted distances of the selected points to the line."""
-    from studies.ensemble import _band_thickness_variance
     from studies.report.analysis import fit_band
     P = _embedded(np.asarray(s, float), np.asarray(z, float))
     e = np.asarray(eps_q, float)
@@ -113,7 +128,7 @@ def fit_line(s, z, eps_q, test: str, points: int | None = None) -> dict:
     to_minor = 90.0 - dip if test == "cte" else dip
     line = {"normal": normal, "centre": np.array([c[0], 0.0, c[1]]), "selected": sel}
     lam = np.clip(lam, 0, None)
-    width = math.sqrt(12 * _band_thickness_variance(P, e, line))
+    width = math.sqrt(12 * thickness_variance(P, e, line))
     if sel.sum() < 4:
         dip = to_minor = width = float("nan")
     return {**fit, "normal": normal, "centre": line["centre"], "dip": dip,
@@ -249,41 +264,86 @@ def two_planes(X, w, normals, iters: int = 30) -> dict:
     return {"planes": out, "residual": res, "labels": lab}
 
 
-def conjugate_bands(xyz, e, test: str) -> dict:
-    """Are the band points two conjugate planes (an X in the x–z plane, each plane containing
-    the y axis) rather than one? The top-20 % ε_q points (fit_band's selection) fitted by two
-    planes started at dips ±45° towards ±x; conjugate when each holds ≥ 25 % of the band's
-    ε_q, both dip 15–75° to opposite sides within 15° of each other, both are planar
-    (λ_min/λ_mid ≤ 0.3) and contain y (|n_y| ≤ 0.35), and together they leave at most half
-    the one plane's residual."""
+def conjugate_bands(points, e, test: str) -> dict:
+    """Are the band points two conjugate planes (an X, in 3D each plane containing the y
+    axis) rather than one? ``points``: (n, 3) Gauss points, or (n, 2) in-plane (s, z) of a
+    slab (lines). The top-20 % ε_q points (fit_band's selection) fitted by two planes started
+    at dips ±45° towards ±x (±s); conjugate when each plane holds ≥ 25 % of the band's ε_q,
+    both dip 15–75° to opposite sides within 15° of each other, both are planar (λ_min/λ_mid ≤ 0.1; a line: λ_min/λ_max), in 3D contain y
+    (|n_y| ≤ 0.35), and together they leave at most 0.15 of the one plane's residual."""
     from studies.report.analysis import fit_band
-    xyz, e = np.asarray(xyz, float), np.asarray(e, float)
-    one = fit_band(xyz, e, test)
+    X, e = np.asarray(points, float), np.asarray(e, float)
+    r = math.radians(45)
+    if X.shape[1] == 2:
+        one = fit_line(X[:, 0], X[:, 1], e, test)
+        centre, normal = one["centre"][[0, 2]], one["normal"][[0, 2]]
+        starts = [(math.sin(r), math.cos(r)), (-math.sin(r), math.cos(r))]
+    else:
+        one = fit_band(X, e, test)
+        centre, normal = one["centre"], one["normal"]
+        starts = [(math.sin(r), 0, math.cos(r)), (-math.sin(r), 0, math.cos(r))]
     sel = one["selected"]
-    X, w = xyz[sel], e[sel]
+    P, w = X[sel], e[sel]
     if sel.sum() < 8:
         return {"conjugate": False, "why": "fewer than 8 band points", "planes": []}
-    r = math.radians(45)
-    fit = two_planes(X, w, [(math.sin(r), 0, math.cos(r)), (-math.sin(r), 0, math.cos(r))])
-    d = (X - one["centre"]) @ one["normal"]
+    fit = two_planes(P, w, starts)
+    d = (P - centre) @ normal
     one_res = float((w * d * d).sum() / w.sum())
     p1, p2 = fit["planes"]
-    opposite = p1["normal"][0] * p1["normal"][2] * p2["normal"][0] * p2["normal"][2] < 0
+    opposite = p1["normal"][0] * p1["normal"][-1] * p2["normal"][0] * p2["normal"][-1] < 0
     checks = {
         "shares": min(p1["share"], p2["share"]) >= CONJUGATE_MIN_SHARE,
         "dips": all(CONJUGATE_DIP[0] <= p["dip"] <= CONJUGATE_DIP[1] for p in (p1, p2)),
         "opposite": bool(opposite),
         "symmetric": abs(p1["dip"] - p2["dip"]) <= CONJUGATE_DIP_DIFF,
         "planar": all(p["planarity"] <= PLANAR for p in (p1, p2)),
-        "contain_y": all(abs(p["normal"][1]) <= IN_PLANE_Y for p in (p1, p2)),
         "gain": fit["residual"] <= CONJUGATE_GAIN * one_res,
     }
+    if X.shape[1] == 3:
+        checks["contain_y"] = all(abs(p["normal"][1]) <= IN_PLANE_Y for p in (p1, p2))
+    for p in (p1, p2):   # each plane's angle to the minor principal stress direction
+        p["angle"] = 90.0 - p["dip"] if test == "cte" else p["dip"]
     return {"conjugate": all(checks.values()), "checks": checks,
             "why": ", ".join(k for k, v in checks.items() if not v) or "all checks pass",
-            "planes": [p1, p2], "residual_two": fit["residual"], "residual_one": one_res}
+            "planes": [p1, p2], "residual_two": fit["residual"], "residual_one": one_res,
+            "angle": 0.5 * (p1["angle"] + p2["angle"])}
+
+
+def band_angle(m: dict, plane: str | None = None) -> tuple[float, float, bool]:
+    """The band's angle to the minor principal stress direction of a measurement ``m`` (in
+    3D, or on ``plane``), its resolution and whether it is a conjugate pair's: the mean of the
+    two planes of an X (a single plane fitted to an X is their mean plane, no band's), else
+    the single fit."""
+    b = m["band"] if plane is None else m["planes"].get(plane)
+    if b is None:
+        return float("nan"), float("nan"), False
+    c = b.get("conjugate") if plane is not None else m.get("conjugate")
+    if c and c.get("conjugate"):
+        return float(c["angle"]), float(b["angle_step"]), True
+    return float(b["angle"]), float(b["angle_step"]), False
 
 
 # ------------------------------------------------------------------------- the whole run
+def measure_field(xyz, xyz0, e, ev, test: str, lo, hi, edges) -> dict:
+    """The band of one ε_q field ``e`` (ε_v ``ev`` or None) at the Gauss points ``xyz``
+    (deformed; ``xyz0`` reference) of a cube mesh of bounds ``lo``, ``hi`` and element edges
+    ``edges``: the 3D band, each plane's trace (each with its conjugate-pair check), and
+    the 3D conjugate-pair check."""
+    e = np.asarray(e, float)
+    h = float(np.prod(edges) ** (1 / 3))
+    planes = {}
+    for name in PLANES:
+        sl = slab(name, xyz0, xyz, lo, hi, edges)
+        if len(sl["ids"]) < 4:
+            planes[name] = None
+            continue
+        planes[name] = plane_band(sl, e, ev, test, h)
+        planes[name]["conjugate"] = conjugate_bands(np.stack([sl["s"], sl["z"]], axis=1),
+                                                    e[sl["ids"]], test)
+    return _jsonable({"element_size": h, "band": band_3d(xyz, e, ev, test, h),
+                      "planes": planes, "conjugate": conjugate_bands(xyz, e, test)})
+
+
 def measure_run(run) -> dict | None:
     """Everything the localization study measures of one run at its last output step (None
     without an ε_q field): the curve, the 3D band, each plane's trace, conjugate bands, the
@@ -293,18 +353,10 @@ def measure_run(run) -> dict | None:
     if not run.has_fields or run.field("eps_q") is None:
         return None
     e = np.asarray(run.field("eps_q"), float)
-    ev = run.field("eps_v")
     xyz = run.gauss_xyz()
-    xyz0 = reference_gauss_xyz(run)
     nodes = run.spec.nodes
-    lo, hi, hs = nodes.min(0), nodes.max(0), element_edges(run)
-    h = element_size(run)
-    test = run.test
-    stats = eps_q_stats(e, xyz)
-    planes = {}
-    for name in PLANES:
-        sl = slab(name, xyz0, xyz, lo, hi, hs)
-        planes[name] = plane_band(sl, e, ev, test, h) if len(sl["ids"]) >= 4 else None
+    fields = measure_field(xyz, reference_gauss_xyz(run), e, run.field("eps_v"), run.test,
+                           nodes.min(0), nodes.max(0), element_edges(run))
     pts = pick_points(run)
     hist = {w: point_histories(run, pts[w]) for w in ("inside", "outside")}
     points = {w: {"gp": int(pts[w]), "xyz": [float(x) for x in pts["xyz"][pts[w]]],
@@ -314,18 +366,13 @@ def measure_run(run) -> dict | None:
                   "q_final": float(hist[w]["q"][-1]) if "q" in hist[w] else None}
               for w in ("inside", "outside")}
     points["away_from_platens"] = bool(pts["away_from_platens"])
-    return {"run": run.label, "test": test, "weak": run.weak,
-            "elements": [int(x) for x in run.scene.specimen.elements],
-            "element_size": h, "step": int(run.out_steps[-1]),
-            "axial_strain": float(run.output_strain()[-1]),
-            "completed": run.completed,
-            "curve": curve_measures(run),
-            "eps_q": {k: (float(v) if np.isscalar(v) else [float(x) for x in v])
-                      for k, v in stats.items()},
-            "band": band_3d(xyz, e, ev, test, h),
-            "planes": planes,
-            "conjugate": _jsonable(conjugate_bands(xyz, e, test)),
-            "points": points}
+    return _jsonable({
+        "run": run.label, "test": run.test, "weak": run.weak,
+        "elements": [int(x) for x in run.scene.specimen.elements],
+        "size": [float(x) for x in run.scene.specimen.size],
+        "step": int(run.out_steps[-1]), "axial_strain": float(run.output_strain()[-1]),
+        "completed": run.completed, "curve": curve_measures(run),
+        "eps_q": eps_q_stats(e, xyz), **fields, "points": points})
 
 
 def _jsonable(d):

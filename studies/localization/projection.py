@@ -23,7 +23,7 @@ import math
 import os
 import subprocess
 import sys
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
@@ -149,10 +149,6 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     print(json.dumps(_measure_here(a.scene, a.steps, a.repeats)))
     return 0
-
-
-def as_dict(p: Projection) -> dict:
-    return asdict(p)
 
 
 if __name__ == "__main__":

@@ -21,7 +21,6 @@ from .theory import THEORIES
 SECTION = "## Strain localization: shear-band orientation, width and contrast (issue 35)"
 PLANE_SHORT = {"xz": "x–z surface (y = 0)", "yz": "y–z surface (x = 0)",
                "diagonal": "vertical diagonal", "3d": "3D plane fit"}
-FIG12_PLANE = "xz"   # the plane the orientation findings compare runs on
 
 
 # ------------------------------------------------------------------------------ choosing
@@ -44,7 +43,7 @@ def theory_for(run, search) -> dict | None:
 
 
 # ------------------------------------------------------------------------------ text bits
-def _deg(v, step=None) -> str:
+def deg(v, step=None) -> str:
     if v is None or not np.isfinite(v):
         return "–"
     if step is None:
@@ -52,7 +51,7 @@ def _deg(v, step=None) -> str:
     return f"{v:.1f}° ± {step:.1f}°" if np.isfinite(step) else f"{v:.1f}° ± –"
 
 
-def _num(v, step=None, nd=3) -> str:
+def num(v, step=None, nd=3) -> str:
     if v is None or not np.isfinite(v):
         return "–"
     if step is None:
@@ -60,13 +59,13 @@ def _num(v, step=None, nd=3) -> str:
     return f"{v:.{nd}f} ± {step:.{nd}f}" if np.isfinite(step) else f"{v:.{nd}f} ± –"
 
 
-def _pct(v, step=None) -> str:
+def pct(v, step=None) -> str:
     if v is None or not np.isfinite(v):
         return "–"
-    return _num(100 * v, None if step is None else 100 * step, 2) + " %"
+    return num(100 * v, None if step is None else 100 * step, 2) + " %"
 
 
-def _kpa(v) -> str:
+def kpa(v) -> str:
     return "–" if v is None or not np.isfinite(v) else f"{v / 1e3:.0f} kPa"
 
 
@@ -90,12 +89,19 @@ def angle_table(items) -> list[str]:
     rows = []
     for label, m, th in items:
         for name, b in _measures(m):
-            th_cells = [_deg(th[k]) if th else "not measured" for k, _ in THEORIES]
-            rows.append((label, PLANE_SHORT[name], _deg(b["angle"], b["angle_step"]),
-                         *th_cells, _num(b["width_el"], b["width_el_step"], 2),
-                         _num(b["eps_q_in"], b["eps_q_in_step"]),
-                         _num(b["eps_q_out"], b["eps_q_out_step"]),
-                         "diffuse" if b["diffuse"] else "band"))
+            th_cells = [deg(th[k]) if th else "not measured" for k, _ in THEORIES]
+            c = m["conjugate"] if name == "3d" else b.get("conjugate") or {}
+            measured = deg(b["angle"], b["angle_step"])
+            if c.get("conjugate"):   # an X: each plane's angle; one plane fits their mean
+                p1, p2 = c["planes"]
+                measured = (f"{p1['angle']:.1f}° and {p2['angle']:.1f}° (conjugate pair; "
+                            f"one plane: {measured})")
+            verdict = "diffuse" if b["diffuse"] else \
+                "conjugate bands" if c.get("conjugate") else "band"
+            rows.append((label, PLANE_SHORT[name], measured,
+                         *th_cells, num(b["width_el"], b["width_el_step"], 2),
+                         num(b["eps_q_in"], b["eps_q_in_step"]),
+                         num(b["eps_q_out"], b["eps_q_out_step"]), verdict))
     return _md_table(("run", "plane", "measured θ ± resolution", *[t for _, t in THEORIES],
                       "width (h) ± resolution", "ε_q in band", "ε_q outside", "verdict"), rows)
 
@@ -124,27 +130,69 @@ def paper_rows(m: dict) -> list[tuple]:
         return PAPER[key]["text"] + f" ({PAPER[key]['source']})" if key in PAPER else "–"
     t, c, b, pts = m["test"], m["curve"], m["band"], m["points"]
     if t == "cte":
-        rows = [("minimum σ_a (CTE)", paper("cte_min"), f"{_kpa(c['min'])} at "
-                 f"{_pct(c['min_strain'])}"),
-                ("residual σ_a", paper("cte_residual"), _kpa(c["residual"]))]
+        rows = [("minimum σ_a (CTE)", paper("cte_min"), f"{kpa(c['min'])} at "
+                 f"{pct(c['min_strain'])}"),
+                ("residual σ_a", paper("cte_residual"), kpa(c["residual"]))]
     else:
-        rows = [("peak σ_a", paper(f"{t}_peak"), _kpa(c["peak"])),
+        rows = [("peak σ_a", paper(f"{t}_peak"), kpa(c["peak"])),
                 ("strain at which softening sets in (the peak)", paper(f"{t}_peak_strain"),
-                 _pct(c["peak_strain"]))]
+                 pct(c["peak_strain"]))]
     rows.append(("max ε_q, last output step", paper(f"{t}_max_eps_q"),
                  f"{m['eps_q']['max']:.3f} at |ε_a| = {100 * abs(m['axial_strain']):.1f} %"))
     if "eps_v_in" in b:
         rows.append(("ε_v in / out of the band (means, 3D band points)", "–",
-                     f"{_pct(b['eps_v_in'], b['eps_v_in_step'])} / "
-                     f"{_pct(b['eps_v_out'], b['eps_v_out_step'])}"))
+                     f"{pct(b['eps_v_in'], b['eps_v_in_step'])} / "
+                     f"{pct(b['eps_v_out'], b['eps_v_out_step'])}"))
     if pts["inside"]["eps_v"] is not None:
         rows.append(("ε_v at point A (max ε_q) / point B (min ε_q), final",
                      paper(f"{t}_inside_eps_v") if t != "cte" else "–",
-                     f"{_pct(pts['inside']['eps_v'])} / {_pct(pts['outside']['eps_v'])}"))
+                     f"{pct(pts['inside']['eps_v'])} / {pct(pts['outside']['eps_v'])}"))
     if t == "pbc" and pts["inside"]["q_peak"] is not None:
         rows.append(("q at point A: peak, final", paper("pbc_inside_q"),
-                     f"{_kpa(pts['inside']['q_peak'])}, {_kpa(pts['inside']['q_final'])}"))
+                     f"{kpa(pts['inside']['q_peak'])}, {kpa(pts['inside']['q_final'])}"))
     return rows
+
+
+def estimator_lines(items) -> list[str]:
+    """The fit's own error on each mesh among ``items``: measured − known angle over
+    synthetic planes (:func:`studies.localization.synthetic.estimator_error`)."""
+    from .synthetic import estimator_error
+    meshes = sorted({(tuple(m["elements"]), tuple(m.get("size", (0.05, 0.05, 0.1))))
+                     for _, m, _ in items}, key=lambda e: (int(np.prod(e[0])), e[1]))
+    rows = []
+    for el, size in meshes:
+        err = estimator_error(el, size=size)
+        rows.append(("×".join(map(str, el)) + f" ({' × '.join(f'{1e3 * s:g}' for s in size)} mm)",
+                     *[f"{err[k]['mean']:+.1f}° / {err[k]['rms']:.1f}° / "
+                       f"{err[k]['resolution_median']:.1f}°" if err[k]["n"] else "–"
+                       for k in (*PLANES, "3d")]))
+    return ["The fit's own error on the mesh, beside which the one-point resolution is small: "
+            "measured − known angle over 60 synthetic planes (dips 20–70°, any azimuth, widths "
+            "0.8–1.8 h, centres ± 4 mm; `python -m studies.localization.synthetic`), "
+            "mean / RMS / the median one-point resolution:", "",
+            *_md_table(("mesh", *[PLANE_SHORT[k] for k in (*PLANES, "3d")]), rows), ""]
+
+
+def mesh_lines(items) -> list[str]:
+    """The same loading at several meshes (the 2 × 2 × 4 twins): the band side by side."""
+    groups: dict = {}
+    for label, m, _ in items:
+        groups.setdefault((m["test"], m["weak"]), []).append((label, m))
+    out = []
+    for (test, weak), g in groups.items():
+        if len({tuple(m["elements"]) for _, m in g}) < 2:
+            continue
+        g.sort(key=lambda x: int(np.prod(x[1]["elements"])))
+        out.append(f"- {test.upper()}{', weak row' if weak else ''}: " + "; ".join(
+            f"{'×'.join(map(str, m['elements']))} ({label}): 3D θ "
+            f"{deg(m['band']['angle'], m['band']['angle_step'])}, width "
+            f"{num(1e3 * m['band']['width'], None, 1)} mm "
+            f"({num(m['band']['width_el'], None, 2)} h), max ε_q {m['eps_q']['max']:.3f}, "
+            f"peak σ_a {kpa(m['curve']['peak'])}" for label, m in g) + ".")
+    if not out:
+        return []
+    return ["Mesh dependence (a band whose width follows the element size, not a length, "
+            "is the mesh's):", "", *out, ""]
 
 
 # ------------------------------------------------------------------------------ findings
@@ -154,54 +202,59 @@ def _pick(items, path):
     return max(cands, key=lambda x: int(np.prod(x[1]["elements"]))) if cands else None
 
 
-def _plane(item, name=FIG12_PLANE):
-    return None if item is None or item[1]["planes"].get(name) is None \
-        else item[1]["planes"][name]
+def _angle(item, plane=None) -> tuple[float, float, bool]:
+    """(angle, resolution, conjugate) of a run in 3D or on ``plane`` (measure.band_angle)."""
+    from .measure import band_angle
+    return band_angle(item[1], plane)
 
 
-def _finite(*bs):
-    return all(b is not None and np.isfinite(b["angle"]) for b in bs)
-
-
-def _res(*bs) -> float:
+def _rss(*steps) -> float:
     """The combined resolution of measured angles (root sum of squares, NaN taken as 0)."""
-    return math.sqrt(sum((b["angle_step"] if np.isfinite(b["angle_step"]) else 0.0) ** 2
-                         for b in bs))
+    return math.sqrt(sum((s if np.isfinite(s) else 0.0) ** 2 for s in steps))
+
+
+def _said(a) -> str:
+    return deg(a[0], a[1]) + (" (conjugate pair's mean)" if a[2] else "")
 
 
 def finding_ordering(items) -> str:
-    name = ("**Band angle CTC > PBC ≳ CTE** (§4.2, Fig. 12; on the "
-            f"{PLANE_SHORT[FIG12_PLANE]} plane)")
+    name = ("**Band angle CTC > PBC ≳ CTE** (§4.2, Fig. 12; the 3D band, a conjugate "
+            "pair's mean angle)")
     ctc, pbc, cte = (_pick(items, p) for p in ("ctc", "pbc", "cte"))
     missing = [p.upper() for p, r in (("ctc", ctc), ("pbc", pbc), ("cte", cte)) if r is None]
     if missing:
         return f"- {name}: not run (no uniform {' or '.join(missing)} localization run)."
-    a, b, c = (_plane(x) for x in (ctc, pbc, cte))
-    if not _finite(a, b, c):
-        return f"- {name}: not run (no band trace fitted on that plane in every run)."
-    ok = a["angle"] > b["angle"] and b["angle"] >= c["angle"] - _res(b, c)
-    return (f"- {name}: {'holds' if ok else 'does not hold'}: CTC {_deg(a['angle'], a['angle_step'])} "
-            f"({ctc[0]}), PBC {_deg(b['angle'], b['angle_step'])} ({pbc[0]}), CTE "
-            f"{_deg(c['angle'], c['angle_step'])}{' (diffuse)' if c['diffuse'] else ''} "
-            f"({cte[0]}); ≳: PBC at least CTE less their combined resolution "
-            f"{_res(b, c):.1f}°.")
+    a, b, c = (_angle(x) for x in (ctc, pbc, cte))
+    if not all(np.isfinite(x[0]) for x in (a, b, c)):
+        return f"- {name}: not run (no band plane fitted in every run)."
+    res = _rss(b[1], c[1])
+    ok = a[0] > b[0] and b[0] >= c[0] - res
+    verdict = "holds" if ok else "does not hold"
+    diffuse = " (diffuse)" if cte[1]["band"]["diffuse"] else ""
+    return (f"- {name}: {verdict}: CTC {_said(a)} ({ctc[0]}), PBC {_said(b)} ({pbc[0]}), "
+            f"CTE {_said(c)}{diffuse} ({cte[0]}); ≳: PBC at least CTE less their combined "
+            f"resolution {res:.1f}°.")
 
 
 def finding_diagonal(items) -> str:
-    name = "**CTC: the band angle on the diagonal plane below that on the surface** (§4.2, Fig. 12)"
+    name = ("**CTC: the band angle on the diagonal plane below that on the surface** "
+            "(§4.2, Fig. 12; the surface plane where the band's trace is steepest)")
     ctc = _pick(items, "ctc")
     if ctc is None:
         return f"- {name}: not run (no uniform CTC localization run)."
-    d, xz, yz = (_plane(ctc, p) for p in ("diagonal", "xz", "yz"))
-    surf = [b for b in (xz, yz) if b is not None and np.isfinite(b["angle"])]
-    if d is None or not np.isfinite(d["angle"]) or not surf:
+    d = _angle(ctc, "diagonal")
+    surf = {p: _angle(ctc, p) for p in ("xz", "yz")}
+    surf = {p: a for p, a in surf.items() if np.isfinite(a[0])}
+    if not np.isfinite(d[0]) or not surf:
         return f"- {name}: not run (no band trace on the diagonal or surface planes)."
-    ok = all(d["angle"] < b["angle"] for b in surf)
-    close = any(abs(d["angle"] - b["angle"]) <= _res(d, b) for b in surf)
-    return (f"- {name}: {'holds' if ok else 'does not hold'}: diagonal "
-            f"{_deg(d['angle'], d['angle_step'])}, surface x–z {_deg(xz['angle'] if xz else None)}"
-            f", y–z {_deg(yz['angle'] if yz else None)} ({ctc[0]})"
-            + ("; a difference within the fits' resolution" if close else "") + ".")
+    top = max(surf, key=lambda p: surf[p][0])
+    s = surf[top]
+    ok = d[0] < s[0]
+    close = abs(d[0] - s[0]) <= _rss(d[1], s[1])
+    return (f"- {name}: {'holds' if ok else 'does not hold'}: diagonal {_said(d)} against "
+            + ", ".join(f"{PLANE_SHORT[p]} {_said(a)}" for p, a in surf.items())
+            + f" ({ctc[0]})" + ("; a difference within the fits' resolution" if close else "")
+            + ".")
 
 
 def finding_conjugate(items) -> str:
@@ -250,8 +303,8 @@ METHOD = (
     "distance to the plane, in element sizes h; ε_q in band / outside: the mean at the band "
     "points / the rest. ± is the fit's resolution: half the change of each quantity when the "
     "band has one Gauss point more and one fewer (studies.ensemble.band_geometry); the "
-    "estimator's own error on a 4×4×8 mesh is larger: on synthetic planes the PCA of a band "
-    "clipped by the specimen's sides reads +1 to +3° steep (docs/localization.md). Theories "
+    "estimator's own error on the mesh is larger (below: the PCA of a band clipped by the "
+    "specimen's sides reads it steeper). Theories "
     "from the run's packing's own peak friction angle φ and dilatancy angle ψ (the pure-RVE "
     "element test of the same path: docs/localization.md).")
 
@@ -261,7 +314,8 @@ def section_lines(items, figures=()) -> list[str]:
     [(caption, relative path)]."""
     if not items:
         return []
-    md = [SECTION, "", METHOD, "", *angle_table(items), "", *theory_lines(items), ""]
+    md = [SECTION, "", METHOD, "", *angle_table(items), "", *estimator_lines(items),
+          *theory_lines(items), "", *mesh_lines(items)]
     for label, m, _ in items:
         md += [f"The paper's numbers beside {label} ({m['test'].upper()}"
                f"{', weak row' if m['weak'] else ''}, {'×'.join(map(str, m['elements']))} "

@@ -102,6 +102,12 @@ def archive(folder, dest) -> Path:
     return dest
 
 
+def finished(folder) -> bool:
+    """The folder holds a run that completed its load steps (its summary says so)."""
+    summary = Path(folder) / "summary.json"
+    return summary.exists() and bool(json.loads(summary.read_text()).get("completed"))
+
+
 def readme_row(name: str, command: str, folder) -> str:
     """The record's row of studies/localization/README.md: name, command, what it took."""
     s = json.loads((Path(folder) / "summary.json").read_text())
@@ -117,12 +123,12 @@ def run(name: str, scene, out, archive_to=None, speed: float | None = None,
         command: str = "", log=print) -> dict:
     """Project, run (or resume, or keep), measure and archive one localization run: the
     measurement, or {} when the run did not complete."""
-    from studies.ensemble import _finished, run_one
+    from studies.ensemble import run_one
     scene, out = Path(scene), Path(out)
     for line in projection_lines(scene, speed, log=log):
         log(line)
     run_one(scene, out, {}, log=log, label=name, archive=archive_to)
-    if not _finished(out):
+    if not finished(out):
         log(f"{name}: the run did not complete; run the same command again to resume it")
         return {}
     m = analyse(out, log=log)
@@ -139,11 +145,11 @@ def summary_lines(m: dict) -> list[str]:
     """What the run printed at its end: per plane the band angle, width and the theories."""
     th = m.get("theory")
     out = [f"band at step {m['step']} (ε_a = {100 * m['axial_strain']:.2f} %):"]
-    from .report import _deg, _num
+    from .report import deg, num
     for key, b in [("3D", m["band"])] + [(k, v) for k, v in m["planes"].items() if v]:
-        out.append(f"  {key:8s} θ = {_deg(b['angle'], b['angle_step'])}, width "
-                   f"{_num(b['width_el'], b['width_el_step'], 2)} h, ε_q in/out "
-                   f"{_num(b['eps_q_in'])}/{_num(b['eps_q_out'])}"
+        out.append(f"  {key:8s} θ = {deg(b['angle'], b['angle_step'])}, width "
+                   f"{num(b['width_el'], b['width_el_step'], 2)} h, ε_q in/out "
+                   f"{num(b['eps_q_in'])}/{num(b['eps_q_out'])}"
                    + (" (diffuse)" if b["diffuse"] else ""))
     if th:
         out.append(f"  theories (φ = {th['phi']:.1f}°, ψ = {th['psi']:.1f}°): Mohr–Coulomb "
