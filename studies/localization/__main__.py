@@ -64,6 +64,10 @@ def main(argv=None) -> int:
     except UserError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"\n{PROG}: interrupted; the same command resumes the run from its last "
+              "checkpoint", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

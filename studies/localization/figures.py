@@ -64,7 +64,8 @@ def plane_figure(run, name: str, measured: dict | None, out: Path) -> Path | Non
         title = label.split(" (")[0]
         if key == "mean_rotation":
             n = sl["normal"]
-            title = f"rotation about n = ({n[0]:.2f}, {n[1]:.2f}, {n[2]:.2f})"
+            title = "mean particle rotation about n"
+            label = f"θ·n (rad), n = ({n[0]:.2f}, {n[1]:.2f}, {n[2]:.2f})"
         ax.set_title(title, fontsize=9)
         colorbar(fig, m, ax, label)
     what = ""

@@ -39,9 +39,11 @@ def scene_path(name: str) -> Path:
 
 def projection_lines(scene_path, speed: float | None = None, log=print) -> list[str]:
     """The projected time of the scene at the measured (or given) DEM speed."""
+    from coupled.resources import check_resources
     from coupled.scene import load_scene
     from .projection import measure_speed, project
     scene = load_scene(scene_path)
+    check_resources(scene)   # refused, as by femxdem run, when the memory is not there
     if scene.material.kind != "dem":
         return ["projection: no DEM (material.kind is not dem)"]
     if speed is None:
@@ -129,7 +131,10 @@ def run(name: str, scene, out, archive_to=None, speed: float | None = None,
         log(line)
     run_one(scene, out, {}, log=log, label=name, archive=archive_to)
     if not finished(out):
-        log(f"{name}: the run did not complete; run the same command again to resume it")
+        summary = out / "summary.json"
+        failure = json.loads(summary.read_text()).get("failure") if summary.exists() else None
+        log(f"{name}: the run stopped ({failure or 'no summary'}); the same command runs it "
+            "again from the start (run_one resumes only an interrupted run)")
         return {}
     m = analyse(out, log=log)
     for line in summary_lines(m):
