@@ -40,10 +40,9 @@ $(STAMP): pyproject.toml | $(PY)
 	$(PY) -m pip install -q -e '.[dev,surrogate]'
 	touch $(STAMP)
 
+# the RVE engine, the FEM and the coupled solver's levers (python -m studies.bench --help: all of them)
 bench: $(STAMP)
-	$(PY) studies/bench_rve.py
-	$(PY) studies/bench_fem.py
-	$(PY) studies/bench_coupled.py --steps 10
+	$(PY) -m studies.bench rve fem coupled --steps 10
 
 clean-venv:
 	rm -rf $(VENV)

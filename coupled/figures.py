@@ -5,7 +5,8 @@ vertex: the L2 projection overshoots, e.g. to ε_q < 0): ε_q (eq. 8) on the out
 on the vertical diagonal slices (cube) or horizontal slices (cylinder); the mean particle
 rotation θ_x on the y–z mid-plane and θ_y on the x–z mid-plane (eq. 16), as the paper draws
 them. VTK renders the meshes only; titles and the colour bar are matplotlib's (VTK's fonts
-have no Greek letters, and its scalar-bar title overlaps the tick labels).
+have no Greek letters, and its scalar-bar title overlaps the tick labels). The studies draw
+with the same helpers (:func:`figure`, :func:`save`, :func:`colorbar`): one tick rule for all.
 """
 from __future__ import annotations
 
@@ -22,6 +23,23 @@ def _mpl():
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     return plt
+
+
+def pyplot():
+    """matplotlib's pyplot, off-screen (the Agg backend)."""
+    return _mpl()
+
+
+def figure(ncols: int = 1, width: float = 5.0, height: float = 4.0):
+    """A figure with one row of ``ncols`` axes, each ``width`` × ``height`` inches: (fig, axes)."""
+    fig, axes = _mpl().subplots(1, ncols, figsize=(width * ncols, height), squeeze=False)
+    return fig, axes[0]
+
+
+def save(fig, path) -> None:
+    """``fig`` laid out tight and saved (:func:`save_figure`, 120 dpi)."""
+    fig.tight_layout()
+    save_figure(fig, path, dpi=120)
 
 
 def save_figure(fig, path, dpi: int = 120) -> None:

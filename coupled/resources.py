@@ -20,8 +20,9 @@ GAUSS_POINTS_PER_ELEMENT = 8
 # Resident memory of one RVE in a worker: the RSS growth of a process holding k RVEs, each
 # loaded from the packing, checkpointed in memory once and stepped once (what a worker holds
 # between rounds). Measured 2026-12-15 (YADE 2023.02a, Debian 12, dense packings, seed 1) with
-#   python -m coupled.resources 300 40    -> 1649459 bytes per RVE, base RSS 264949760
-#   python -m coupled.resources 1000 20   -> 5563802 bytes per RVE, base RSS 277172224
+#   python -m studies.bench memory 300 40    -> 1649459 bytes per RVE, base RSS 264949760
+#   python -m studies.bench memory 1000 20   -> 5563802 bytes per RVE, base RSS 277172224
+# (studies/bench/memory.py; when measured, this module's own __main__)
 RVE_BYTES_MEASURED = ((300, 1_649_459), (1000, 5_563_802))
 WORKER_BASE_BYTES = 265e6   # a worker process with YADE booted (base_rss above)
 # The master's FEM: peak RSS of linear-elastic runs (no RVE), /usr/bin/time -f %M of
@@ -30,7 +31,7 @@ WORKER_BASE_BYTES = 265e6   # a worker process with YADE booted (base_rss above)
 MASTER_BASE_BYTES = 140e6
 FEM_BYTES_PER_ELEMENT = 0.2e6
 
-# DEM steps per second of one RVE on one core (docs/dem.md "Benchmark", studies/bench_rve.py):
+# DEM steps per second of one RVE on one core (docs/dem.md "Benchmark", studies/bench/rve.py):
 # 9,140 for 300 particles, 1,829 for 1000; between and beyond, the power law through both.
 # (Machines here differ: the same benchmark gave 3,758 and 5,583 for 300 on 2026-12-18, -22.)
 DEM_STEPS_PER_SECOND_MEASURED = ((300, 9140.0), (1000, 1829.0))
@@ -216,47 +217,3 @@ def _duration(s: float) -> str:
         if s >= size:
             return f"{s / size:,.1f} {unit}"
     return f"{s:.0f} s"
-
-
-def measure_rve_bytes(particles: int, k: int) -> tuple[float, float]:
-    """(bytes per RVE, base RSS) of this process holding ``k`` RVEs of ``particles``: how
-    RVE_BYTES_MEASURED and WORKER_BASE_BYTES were measured (loads YADE; run it alone)."""
-    import gc
-
-    import numpy as np
-
-    from rve_sampling.packing import PackingSpec, prepare_packing
-
-    from .dem.rve import RVE
-
-    packing = prepare_packing(PackingSpec(n_particles=particles, void_ratio=0.528, seed=1))
-
-    def held_rve():
-        rve = RVE(packing.path, steps_per_strain=3e5)
-        rve.checkpoint()                          # the in-memory start-of-step state
-        rve.apply_increment(np.eye(3) * -1e-4)    # contacts exist, as after a solve
-        return rve
-
-    first = held_rve()   # YADE booted and one scene: a worker's base
-    gc.collect()
-    base = _rss_bytes()
-    held = [held_rve() for _ in range(k)]
-    gc.collect()
-    per_rve = (_rss_bytes() - base) / k
-    del first, held
-    return per_rve, base
-
-
-def _rss_bytes() -> float:
-    with open("/proc/self/status") as f:
-        for line in f:
-            if line.startswith("VmRSS:"):
-                return float(line.split()[1]) * 1024
-    raise OSError("no VmRSS in /proc/self/status")
-
-
-if __name__ == "__main__":
-    import sys
-    n, count = int(sys.argv[1]), int(sys.argv[2])
-    b, base = measure_rve_bytes(n, count)
-    print(f"{n} particles: {b:.0f} bytes per RVE, base RSS {base:.0f}")

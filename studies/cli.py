@@ -20,6 +20,8 @@ from coupled.errors import UserError
 from data_schema import written_path
 from rve_sampling.packing import packing_provider  # noqa: F401  (scripts import it from here)
 
+from .ensemble.members import first_steps  # noqa: F401  (studies.convergence imports it from here)
+
 EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_INTERRUPTED = 2, 1, 130
 
 
@@ -39,7 +41,7 @@ def _packing_spec(args):
 
 def _cmd_rve_test(args) -> int:
     from coupled.dem.element_tests import ElementTest
-    from .rve_test import run_rve_test
+    from .report.rve_test import run_rve_test
     spec = _packing_spec(args)
     test = ElementTest(path=args.path, axial_strain=args.strain, confining=args.confining,
                        steps_per_strain=args.steps_per_strain)
@@ -156,7 +158,7 @@ def _cmd_dataset(args) -> int:
 
 
 def _cmd_compare(args) -> int:
-    from .compare import compare
+    from .ensemble.compare import compare
     r = compare(args.pure, args.surrogate, args.out, overwrite=args.overwrite, band=args.band,
                 ensemble=args.ensemble)
     print(r["verdict"])
@@ -181,14 +183,8 @@ def _cmd_band(args) -> int:
 
 
 def _cmd_ensemble(args) -> int:
-    from coupled.scene import load_scene
-    from .ensemble import PERTURBATION, study
-    overrides = parse_overrides(args.set)
-    if args.steps:
-        overrides.update(first_steps(load_scene(args.scene, overrides), args.steps))
-    overrides["outputs.checkpoint_every"] = 5   # members resume after a stop
-    overrides.setdefault("outputs.figures", False)
-    overrides.setdefault("outputs.vtk", False)
+    from .ensemble import PERTURBATION, study, study_overrides
+    overrides = study_overrides(args.scene, parse_overrides(args.set), args.steps)
     _, lines = study(args.scene, args.out, members=args.members, extra=args.extra,
                      overrides=overrides, checks=args.checks, power=args.power,
                      variants=args.variants, realizations=args.realizations, only=args.only,
@@ -216,31 +212,11 @@ def _cmd_convergence(args) -> int:
     return 0
 
 
-def first_steps(base, steps: int) -> dict:
-    """Overrides for a benchmark or an ensemble: the scene's first ``steps`` load steps (0: all)
-    with the same increment size, and no figures, VTK or restart checkpoints."""
-    return {**base.first_steps_loading(steps),
-            "outputs.figures": False, "outputs.vtk": False, "outputs.checkpoint_every": 0}
-
-
-REPORT_FILES = ("report.md", "report.html", "figures", "rve_reference")
-"""What a report folder holds (rve_reference/ is the cache a later report reuses)."""
-
-
 def _cmd_report(args) -> int:
-    from coupled.run_folder import check_new_output
-    from .report import report
-    out = Path(args.out)
-    check_new_output(out, args.overwrite, "a report", own_names=REPORT_FILES)
-    created = not out.exists()
-    try:
-        r = report(args.runs, args.out, rve_ref=not args.no_rve_reference,
-                   results_md=args.results_md, microstructure=not args.no_microstructure)
-    except BaseException:
-        if created:  # no half-written report folder left behind
-            import shutil
-            shutil.rmtree(out, ignore_errors=True)
-        raise
+    from .report import write_report
+    r = write_report(args.runs, args.out, overwrite=args.overwrite,
+                     rve_ref=not args.no_rve_reference, results_md=args.results_md,
+                     microstructure=not args.no_microstructure)
     print(f"report: {r['report_html']} and {r['report_md']} ({len(r['figures'])} figures)")
     if args.results_md:
         print(f"updated the report block of {args.results_md}")

@@ -161,7 +161,7 @@ def test_band_is_retired_and_runs_the_ensemble(monkeypatch, capsys):
 def test_members_recorded_relative_to_another_folder_are_found_beside_ensemble_json(made):
     """femxdem ensemble records its members as it was given --out (relative to where it ran):
     read from elsewhere, they are found in the ensemble's folder by name."""
-    from studies.compare import load_ensemble
+    from studies.ensemble.compare import load_ensemble
     ens = load_ensemble(made / "ens")
     recorded = json.loads((made / "ens" / "ensemble.json").read_text())["members"]
     assert recorded["member-00"] == "ens/member-00"

@@ -187,16 +187,71 @@ def test_bad_scene_is_refused_before_any_dem(tmp_path):
     assert not (tmp_path / "o" / "rve_log.h5").exists()
 
 
+# one 20-node element, smooth platens, all 8 Gauss points the same packing (issue 4's check;
+# the study studies/single_element.py ran it over rates and load steps: docs/results.md)
+SINGLE_ELEMENT = """
+[specimen]
+size = [0.05, 0.05, 0.05]
+elements = [1, 1, 1]
+[rve]
+particles = {particles}
+void_ratio = 0.528
+seed = {seed}
+update = "{update}"
+steps_per_strain = {spe}
+[loading]
+platens = "smooth"
+axial_strain = {strain}
+steps = {steps}
+[parallel]
+backend = "serial"
+[outputs]
+fields = ["stress"]
+track = [0, 1, 2, 3, 4, 5, 6, 7]
+vtk = false
+figures = false
+log = false
+checkpoint_every = 0
+"""
+
+
+def single_element_against_rve(work, spe: float, steps: int, strain: float,
+                                update: str = "restore", particles: int = 300,
+                                seed: int = 1) -> dict:
+    """Coupled single element vs pure RVE: mean/max |Δq| and peaks, relative to the RVE peak."""
+    from coupled.dem.element_tests import ElementTest, run_element_test
+    from coupled.dem.rve import RVE
+    from coupled.run import run_scene
+    from coupled.scene import scene_from_text
+    from rve_sampling.packing import packing_provider, prepare_packing, spec_from_section
+    provide = packing_provider(log=lambda m: None)
+    sc = scene_from_text(SINGLE_ELEMENT.format(particles=particles, seed=seed, update=update,
+                                               spe=spe, strain=strain, steps=steps))
+    work = Path(work)
+    run_scene(sc, work, provide, log=lambda m: None, overwrite=True)
+    with xr.open_dataset(work / "results.nc", engine="h5netcdf") as ds:
+        ea, q_fem = ds.axial_strain.values.copy(), ds.gp_q.values.mean(axis=1)
+    packing = prepare_packing(spec_from_section(sc.rve, sc.rve.void_ratio, sc.rve.seed))
+    rve = RVE(packing.path, steps_per_strain=spe)
+    h = run_element_test(rve, ElementTest(path="ctc", axial_strain=strain, steps_per_strain=spe))
+    rve.close()
+    q_rve = np.interp(ea, h["axial_strain"], h["q"])
+    peak = float(h["q"].max())
+    d = np.abs(q_fem - q_rve)[1:]   # step 0 is the common initial state
+    return dict(spe=spe, steps=steps, update=update, mean=float(d.mean() / peak),
+                max=float(d.max() / peak), peak_rve=peak, peak_fem=float(q_fem.max()),
+                peak_diff=float(abs(q_fem.max() - peak) / peak))
+
+
 @pytest.mark.slow
 def test_single_element_follows_the_pure_rve_test(packing_cache, tmp_path):
     """One element, smooth platens, all RVEs the same packing: a homogeneous CTC whose
     Gauss points must follow the pure-DEM drained CTC of that packing (Fig. 6 open circles),
     both at 3e5 DEM steps per unit strain (at the authors' 1e5 both are rate-dependent and the
-    coupled peak is 3.4 % low; studies/single_element.py, docs/results.md). Measured: peak q
+    coupled peak is 3.4 % low; docs/results.md, "One element against one RVE"). Measured: peak q
     within 0.6 %, mean |Δq| 2.5 % of the peak over 1 % strain (the fluctuation of a
     300-particle RVE; 2.1 % at 1e6 steps per unit strain)."""
-    from studies.single_element import compare
-    r = compare(spe=3e5, steps=10, strain=0.01, update="restore", work=tmp_path / "run")
+    r = single_element_against_rve(tmp_path / "run", spe=3e5, steps=10, strain=0.01)
     print(r)
     assert r["peak_diff"] < 0.02
     assert r["mean"] < 0.03

@@ -175,7 +175,7 @@ def test_consolidation_targets_dense_and_loose(packing_cache, monkeypatch):
         assert abs(mean_stress(s) - 1e5) <= 0.02e5
         assert abs(H.void_ratio(rve.volume, rve.radii) - e0) <= 0.01
         rve.close()
-        # a second request costs no DEM: it never consolidates (its time: studies/bench_rve.py)
+        # a second request costs no DEM: it never consolidates (its time: studies/bench/rve.py)
         with monkeypatch.context() as m:
             m.setattr(packing_module, "consolidate", _no_dem)
             again = prepare_packing(spec, packing_cache)

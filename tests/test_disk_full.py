@@ -69,8 +69,7 @@ def le_run(disk):
     ("figure", "curve.png"),
 ])
 def test_each_run_writer_names_what_it_was_writing(le_run, disk, writer, named):
-    from coupled.figures import save_figure
-    from studies.plotting import figure
+    from coupled.figures import figure, save_figure
     run = le_run
     calls = {
         "checkpoint": run._checkpoint,

@@ -1,4 +1,4 @@
-"""The perturbed ensemble and its verdict (studies/ensemble.py).
+"""The perturbed ensemble and its verdict (studies/ensemble/).
 
 First on synthetic runs whose scatter is known (the verdict's false-fail rate is what its
 design says, a shift of a few σ fails, identical members are refused), then on real small
@@ -249,31 +249,20 @@ def test_a_material_without_chaos_is_refused(tmp_path):
 
 
 @pytest.mark.slow
-def test_the_members_logs_give_the_first_iterate_and_selective_resolve_studies(real):
-    """studies.first_iterate and studies.selective_resolve read real restore runs: every
-    committed attempt is found in the log, its last iterate is the committed one, every failed
-    round was above rtol_force; shares are shares."""
-    from studies.first_iterate import attempts, summary
-    from studies.selective_resolve import selective_share
+def test_the_members_logs_give_each_committed_attempts_iterates(real):
+    """The bench's reading of a restore run's log (studies.bench.coupled.attempts, the first
+    iterate's distance of runs older than summary.json's record): every committed attempt is
+    found in the log, its last iterate is the committed one, every failed round was above
+    rtol_force."""
+    from studies.bench.coupled import attempts
     d, _ = real
-    runs = [d / "ens" / f"member-0{k}" for k in range(4)]
-    committed = 0
-    for run in runs:
+    for run in [d / "ens" / f"member-0{k}" for k in range(4)]:
         s = json.loads((run / "summary.json").read_text())
         rtol = load_scene(run / "scene.toml").solver.rtol_force
         a = attempts(run)
         assert [len(x["rf"]) for x in a] == s["newton_iterations"]
         assert all(x["distance"][-1] == 0 and min(x["distance"][:-1], default=1) > 0
                    and all(f > rtol for f in x["rf"][:-1]) for x in a)
-        committed += len(a)
-        share = selective_share(run / "rve_log.h5", tail_from=1)
-        assert share["point_rounds"] > 0 and 0 <= share["share_below_noise"] <= 1
-    s = summary(runs)
-    assert s["attempts"] == committed and s["closest_failed_distance"][50] > 0
-    from studies.first_iterate import committed_spread
-    spread = committed_spread(runs)
-    assert [r["step"] for r in spread] == list(range(1, 11))
-    assert all(0 < r[10] <= r[50] <= r[90] for r in spread[1:])   # step 1 may not differ
 
 
 def test_a_finished_run_of_older_code_is_the_same_scene(tmp_path):
@@ -297,10 +286,10 @@ def test_a_finished_run_of_older_code_is_the_same_scene(tmp_path):
 
 @pytest.mark.slow
 def test_accuracy_vs_time_judges_knobs_by_the_ensemble(real):
-    """studies.accuracy_vs_time on a real ensemble: a looser tolerance (numerical, the same
+    """studies.oneoff.accuracy_vs_time on a real ensemble: a looser tolerance (numerical, the same
     packing) and another packing (realization) are run into the ensemble's folder, judged,
     costed against the members, drawn; a second sweep keeps the finished runs."""
-    from studies import accuracy_vs_time as A
+    from studies.oneoff import accuracy_vs_time as A
     d, _ = real
     todo = [A.Knob("knob/rtol_force-0.2", "numerical", lambda sc: {"solver.rtol_force": 0.2}),
             A.Knob("realization/seed+1", "realization", A._seed(1))]

@@ -1,5 +1,8 @@
-"""Layering of the code: data_schema has no import circle and keeps its layers, no module
-imports another's private (underscore) names, and the invariants of eqs. 7-8 have one home.
+"""Layering of the code: data_schema has no import circle and keeps its layers, the packages
+keep theirs (studies -> rve_sampling, surrogate -> coupled -> data_schema) and no module takes
+part in an import circle, no module imports another's private (underscore) names, the
+invariants of eqs. 7-8 have one home, no product module is over 600 lines, and studies/ at
+its top holds only packages, data folders, cli.py and __init__.py.
 
 Static (AST) scans of the project tree; nothing here imports the scanned modules except the
 fresh-interpreter imports of data_schema's own modules.
@@ -24,7 +27,33 @@ SCHEMA_LAYERS = (("invariants", "errors", "variables"), ("_checks", "_journal"),
 
 # imports of private names that exist outside data_schema today, to be removed (issue 11);
 # the scan fails on any other one
-KNOWN_PRIVATE_IMPORTS: set[str] = set()
+KNOWN_PRIVATE_IMPORTS: set[str] = {
+    # TODO(studies/convergence's owner): studies.ensemble.finished is the public name
+    "studies/convergence/analysis.py: from studies.ensemble import _finished",
+}
+
+# the project's packages by layer, lowest first: a module imports only from its own package
+# or a lower layer (coupled never imports rve_sampling: a packing is prepared above it)
+PACKAGE_LAYERS = (("data_schema",), ("coupled",), ("rve_sampling", "surrogate"), ("studies",))
+
+# imports that close an import circle today, each to be removed (then taken off this list:
+# an entry that no longer closes a circle fails); "importer -> imported" (modules)
+KNOWN_CIRCLE_IMPORTS_TODO: dict[str, str] = {
+    "studies.convergence.study -> studies.cli":
+        "TODO(studies/convergence's owner): first_steps lives in studies.ensemble "
+        "(studies.cli re-exports it); studies.cli imports studies.convergence",
+}
+
+# the longest a product module may be (tests excluded)
+MAX_LINES = 600
+# modules over MAX_LINES today, each to be split (then taken off this list: an entry that
+# is no longer over MAX_LINES fails)
+LONG_MODULES_TODO: dict[str, str] = {
+    "coupled/scene.py": "TODO: being split by job on another branch (issue 37)",
+}
+
+# what the top of studies/ holds besides packages and data folders (folders without Python)
+STUDIES_TOP_FILES = {"__init__.py", "cli.py"}
 
 # the invariants of eqs. 7-8 are defined in data_schema/invariants.py only
 INVARIANT_FUNCTIONS = ("mean_stress", "deviatoric_stress", "volumetric_strain",
@@ -183,3 +212,103 @@ def test_the_run_loop_never_probes_its_collaborators():
                and n.attr.startswith("_") and not n.attr.startswith("__")
                and not (isinstance(n.value, ast.Name) and n.value.id == "self")]
     assert probes == [] and private == [], (probes, private)
+
+
+def module_graph() -> dict[str, set[str]]:
+    """Project module -> the project modules it imports (anywhere in the file; ``from p
+    import m`` of a module m counts as m, of a name as p)."""
+    modules = {module_of(p)[0]: p for p in project_files()}
+
+    def owner(dotted: str) -> str | None:   # the module, or the nearest package, of a name
+        parts = dotted.split(".")
+        while parts and ".".join(parts) not in modules:
+            parts.pop()
+        return ".".join(parts) or None
+
+    graph = {}
+    for name, path in modules.items():
+        deps = set()
+        for _, base, names in imports(path):
+            for n in names or [None]:
+                deps.add(f"{base}.{n}" if n and f"{base}.{n}" in modules else owner(base))
+        graph[name] = deps - {None, name}
+    return graph
+
+
+def package_of(module: str) -> str:
+    return module.split(".")[0]
+
+
+def test_packages_keep_their_layers():
+    layer = {p: i for i, group in enumerate(PACKAGE_LAYERS) for p in group}
+    assert set(layer) == set(PACKAGES), "a package missing from PACKAGE_LAYERS"
+    upward = sorted(f"{a} imports {b}" for a, deps in module_graph().items() for b in deps
+                    if package_of(a) != package_of(b)
+                    and layer[package_of(b)] >= layer[package_of(a)])
+    assert not upward, f"imports against the layers {PACKAGE_LAYERS}: {upward}"
+
+
+def import_circles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected groups of more than one module (Tarjan), each sorted."""
+    index, low, stack, on, groups = {}, {}, [], set(), []
+
+    def visit(v):
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in sorted(graph.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            group = []
+            while not group or group[-1] != v:
+                group.append(stack.pop())
+                on.discard(group[-1])
+            if len(group) > 1:
+                groups.append(sorted(group))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return groups
+
+
+def test_no_module_takes_part_in_an_import_circle():
+    graph = module_graph()
+    known = [tuple(edge.split(" -> ")) for edge in KNOWN_CIRCLE_IMPORTS_TODO]
+    for a, b in known:
+        graph[a] = graph.get(a, set()) - {b}
+    assert not import_circles(graph), f"import circles: {import_circles(graph)}"
+    full = module_graph()
+    stale = [f"{a} -> {b}" for a, b in known
+             if b not in full.get(a, ()) or not any(a in g and b in g
+                                                   for g in import_circles(full))]
+    assert not stale, f"no longer closes a circle: take it off KNOWN_CIRCLE_IMPORTS_TODO: {stale}"
+
+
+def test_no_product_module_is_over_600_lines():
+    sizes = {path.relative_to(ROOT).as_posix(): len(path.read_text().splitlines())
+             for path in project_files()}
+    long = {f"{rel}: {n} lines" for rel, n in sizes.items()
+            if n > MAX_LINES and rel not in LONG_MODULES_TODO}
+    assert not long, f"modules over {MAX_LINES} lines (split them by job): {sorted(long)}"
+    done = [rel for rel in LONG_MODULES_TODO if sizes.get(rel, 0) <= MAX_LINES]
+    assert not done, f"no longer over {MAX_LINES} lines: take them off LONG_MODULES_TODO: {done}"
+
+
+def test_studies_top_level_holds_only_packages_data_folders_and_the_cli():
+    """studies/: the command line (cli.py), packages (a folder with Python modules of its
+    own) and data folders (scenes, datasets, archives: no Python anywhere inside)."""
+    wrong = []
+    for entry in sorted((ROOT / "studies").iterdir()):
+        if entry.name == "__pycache__":
+            continue
+        if entry.is_file():
+            if entry.name not in STUDIES_TOP_FILES:
+                wrong.append(f"{entry.name}: a file (modules go into a package)")
+        elif not any(entry.glob("*.py")) and any(entry.rglob("*.py")):
+            wrong.append(f"{entry.name}/: a data folder with Python inside")
+    assert not wrong, wrong

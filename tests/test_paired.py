@@ -1,5 +1,5 @@
-"""Paired runs (studies/paired.py) on the archived plane-strain ensemble and its members run
-again with solver.keep_cut: real run records, no DEM."""
+"""Paired runs (studies/ensemble/paired.py) on the archived plane-strain ensemble and its members
+run again with solver.keep_cut: real run records, no DEM."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from studies import ensemble as E
-from studies import paired as P
+from studies.ensemble import paired as P
 
 ARCHIVE = Path(__file__).parents[1] / "studies" / "ensembles"
 

@@ -267,7 +267,8 @@ def test_markdown_to_html_renders_tables_lists_and_embeds_figures(tmp_path):
 def test_colour_bar_ticks_are_distinct_for_a_tiny_range():
     from matplotlib.cm import ScalarMappable
     from matplotlib.colors import Normalize
-    from studies.plotting import colorbar, colour_ticks, plt
+    from coupled.figures import colorbar, colour_ticks, pyplot
+    plt = pyplot()
     lo, hi = 0.01255, 0.01264                   # a small scene's ε_q: "%.3g" gave 0.0126 ×4
     ticks, labels = colour_ticks(lo, hi)
     assert len(ticks) >= 3 and len(set(labels)) == len(labels)

@@ -34,7 +34,7 @@ def test_a_wrong_model_ends_with_its_curve_within_rtol_and_only_dem_states_commi
     s = run_scene(load_scene(sc), out, packing_provider(log=lambda m: None),
                   log=lambda m: None, predictor=SoftestMatrix())
     assert s["completed"] and s["predictor"]["learned_points"] > 0
-    from studies.compare import load_ensemble
+    from studies.ensemble.compare import load_ensemble
     from studies.ensemble import judge
     v = judge(out, load_ensemble(d / "ens"))
     print(v.line(), v.rows)

@@ -88,9 +88,9 @@ def analyse(run: RunData, out: Path, figdir: Path, microstructure: bool = True,
 
 def _curves(runs, out: Path, figdir: Path, rve_ref: bool, log) -> tuple[list, list]:
     """One σ_a–ε_a figure per loading: [(path, runs, references, figure)], all references.
-    References are the :mod:`studies.rve_reference` step's, made (or found cached) only
+    References are the :mod:`studies.report.rve_reference` step's, made (or found cached) only
     when ``rve_ref``."""
-    from ..rve_reference import make_references, read_reference
+    from .rve_reference import make_references, read_reference
     curves, refs_all = [], []
     for path in PATHS:
         group = [r for r in runs if r.test == path]
@@ -132,3 +132,24 @@ def report(run_dirs, out, rve_ref: bool = True, results_md=None,
     return {"report_md": out / "report.md", "report_html": out / "report.html",
             "figures": sorted(figdir.glob("*.png")), "reports": reports, "markdown": text,
             "references": refs}
+
+
+REPORT_FILES = ("report.md", "report.html", "figures", "rve_reference")
+"""What a report folder holds (rve_reference/ is the cache a later report reuses)."""
+
+
+def write_report(run_dirs, out, overwrite: bool = False, **kw) -> dict:
+    """:func:`report` into ``out``: refused when ``out`` holds anything but a report, or a
+    report and not ``overwrite`` (its own files are replaced, the rve_reference/ cache kept);
+    a report folder this call created is removed again when the report fails, so no
+    half-written one is left behind. ``kw``: :func:`report`'s options."""
+    from coupled.run_folder import check_new_output
+    out = Path(out)
+    check_new_output(out, overwrite, "a report", own_names=REPORT_FILES)
+    created = not out.exists()
+    try:
+        return report(run_dirs, out, **kw)
+    except BaseException:
+        if created:
+            shutil.rmtree(out, ignore_errors=True)
+        raise

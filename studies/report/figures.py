@@ -9,7 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..plotting import colorbar, figure, plt, save
+from coupled.figures import colorbar, figure, pyplot, save
+
 from .runs import RunData
 
 COLORS = {"cube": "C0", "cylinder": "C2"}
@@ -17,7 +18,7 @@ COLORS = {"cube": "C0", "cylinder": "C2"}
 
 def stress_strain_figure(path: str, runs: list[RunData], refs: list[dict], out: Path):
     """σ_a (nominal, kPa) against ε_a (%) of every ``path`` run, the pure-RVE references
-    (``refs``, :mod:`studies.rve_reference`) as open circles (Figs. 6–7)."""
+    (``refs``, :mod:`studies.report.rve_reference`) as open circles (Figs. 6–7)."""
     fig, (ax,) = figure(1, width=6.0, height=4.5)
     for k, run in enumerate(runs):
         ea, sa = run.res["axial_strain"], run.res["axial_stress"]
@@ -92,6 +93,7 @@ def _E(a, n):
 def microstructure_figure(run: RunData, snaps: dict, pts: dict, step: int, out: Path):
     """Per point: strong force chains, the eq. 15 surface and an x–z rose (Fig. 14)."""
     from mpl_toolkits.mplot3d.art3d import Line3DCollection
+    plt = pyplot()
     rows = [w for w in ("inside", "outside") if w in snaps]
     fig = plt.figure(figsize=(14, 4.6 * len(rows)))
     for r, which in enumerate(rows):

@@ -194,8 +194,8 @@ def curves_lines(curves, refs, rve_ref: bool, out: Path) -> list[str]:
                + (", pure-RVE reference as open circles" if path_refs else "")
                + f"]({fig.relative_to(out).as_posix()})", ""]
     if refs:
-        md += ["Open circles: the pure-DEM element test (`studies/rve_test.py`) of the runs' "
-               "[rve] packing under the same loading and confining pressure, at the runs' DEM "
+        md += ["Open circles: the pure-DEM element test (`studies/report/rve_test.py`) of the "
+               "runs' [rve] packing under the same loading and confining pressure, at the runs' DEM "
                "steps per unit strain, to their final |ε_a| (σ_a = −σ_zz of the cell); cached in "
                "the report folder's "
                + ", ".join(f"`{(r['folder']).relative_to(out).as_posix()}/`" for r in refs)

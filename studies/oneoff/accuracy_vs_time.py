@@ -1,9 +1,9 @@
 """What accuracy costs in time, judged by the perturbed ensemble (issues 7 and 21).
 
-    .venv/bin/python -m studies.accuracy_vs_time --ensemble runs/ens-default [--full]
+    .venv/bin/python -m studies.oneoff.accuracy_vs_time --ensemble runs/ens-default [--full]
         [--doc docs/accuracy_vs_time.md]
 
-The reference is the ensemble of ``femxdem ensemble`` (studies/ensemble.py, docs/ensemble.md):
+The reference is the ensemble of ``femxdem ensemble`` (studies/ensemble/, docs/ensemble.md):
 its members' scene is the base, and every run changes one knob of it. Each run is judged by
 the ensemble's verdict: its distance, per quantity of interest, in units of that quantity's
 tolerance T (the path scatter's prediction bound), the worst one named. Two kinds of knobs:
@@ -12,7 +12,7 @@ tolerance T (the path scatter's prediction bound), the worst one named. Two kind
   steps per unit strain), the solver variants, the first iterate, the transport, the RVE
   update scheme. Their distance is numerical error: the physics is the members'.
 * **realization**: other packing seeds at the members' RVE size (the physics scatter of the
-  scene, studies/ensemble.py's realizations), and other RVE sizes at three seeds each. A
+  scene, studies/ensemble/study.py's realizations), and other RVE sizes at three seeds each. A
   single packing's distance mixes the size effect with the realization scatter, so the sizes
   are compared by their seeds' means (:func:`sizes`), in units of the seeds' standard error.
 
@@ -179,7 +179,7 @@ def size_table(table: list[dict]) -> list[str]:
 
 
 def pareto_figure(rows: list[dict], members: dict, path: Path) -> None:
-    from studies.plotting import figure, save
+    from coupled.figures import figure, save
     fig, (ax,) = figure(1, width=7.5, height=5.0)
     for kind, colour in (("numerical", "C0"), ("realization", "C1")):
         rs = [r for r in rows if r["kind"] == kind and np.isfinite(r["distance"])]
@@ -272,7 +272,7 @@ def write(rows: list[dict], members: dict, ens_dir: Path, doc: Path | None, cmd:
     md = "\n".join(text)
     (Path(ens_dir) / "accuracy_vs_time.md").write_text(md)
     (Path(ens_dir) / "accuracy_vs_time.json").write_text(json.dumps(
-        {"rows": rows, "members": members}, indent=1, default=E._json))
+        {"rows": rows, "members": members}, indent=1, default=E.to_json))
     if doc:
         import shutil
         fig = doc.parent / "figures" / "accuracy_vs_time_pareto.png"
@@ -292,7 +292,7 @@ def main(argv=None) -> int:
     ap.add_argument("--doc", type=Path, help="write the Markdown report here (figure beside it)")
     a = ap.parse_args(argv)
     rows, members = sweep(a.ensemble, a.full, log=lambda m: print(m, flush=True))
-    cmd = ("python -m studies.accuracy_vs_time --ensemble " + str(a.ensemble)
+    cmd = ("python -m studies.oneoff.accuracy_vs_time --ensemble " + str(a.ensemble)
            + (" --full" if a.full else "") + (f" --doc {a.doc}" if a.doc else ""))
     print(write(rows, members, a.ensemble, a.doc, cmd))
     return 0

@@ -1,14 +1,14 @@
 """Benchmark of the warm start (a learned Newton matrix): today's pure restore solver, the
 improved non-ML solver and the warm start side by side on one scene, judged against the
-perturbed ensemble of the reference (studies/ensemble.py, docs/ensemble.md).
+perturbed ensemble of the reference (studies/ensemble/, docs/ensemble.md).
 
-    .venv/bin/python studies/bench_surrogate.py --model MODEL.pt
+    .venv/bin/python -m studies.bench surrogate --model MODEL.pt
         [--scene studies/scenes/bench.toml] [--steps 10] [--out runs/bench_surrogate]
         [--members 4] [--set section.key=value ...]
 
 The model must be trained on data that does not come from these runs (e.g. restore logs of
 another packing seed: docs/surrogate.md). The ensemble (OUT/ensemble, ``--members`` runs)
-is that of studies/bench_coupled.py, and so are the folders of the first two variants: give
+is that of studies/bench/coupled.py, and so are the folders of the first two variants: give
 both scripts the same ``--out`` and the runs are shared (a finished run is kept: the study
 resumes). The warm start's folder is named after the model's data hash, so another model
 runs anew.
@@ -39,10 +39,12 @@ import numpy as np
 from coupled.run import run_scene
 from coupled.scene import load_scene
 from data_schema import read_records
-from studies.bench_coupled import (NOISE_AWARE, SECANT, TODAY, VERDICT_HEAD,
+from rve_sampling.packing import packing_provider
+from studies.bench.coupled import (NOISE_AWARE, SECANT, TODAY, VERDICT_HEAD,
                                    add_members_option, bench_ensemble, ensemble_lines,
                                    member_zero, row, slug, verdict_cells)
-from studies.cli import first_steps, packing_provider, parse_overrides
+from studies.cli import parse_overrides
+from studies.ensemble import first_steps
 
 TARGETS = {"rounds vs 1": 0.5, "DEM steps vs 1": 0.5, "rounds vs 2": 0.8,
            "DEM steps vs 2": 0.8, "wall vs 1": 0.55}
@@ -52,7 +54,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--model", required=True, help="MODEL.pt from femxdem train")
-    ap.add_argument("--scene", default=str(Path(__file__).parent / "scenes" / "bench.toml"))
+    ap.add_argument("--scene", default=str(Path(__file__).parents[1] / "scenes" / "bench.toml"))
     ap.add_argument("--steps", type=int, default=10, help="load steps to run (0: all)")
     ap.add_argument("--out", default="runs/bench_surrogate")
     add_members_option(ap)

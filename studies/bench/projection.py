@@ -1,6 +1,6 @@
 """The paper's scale, projected from measurements on this machine (issue 14, item 4).
 
-    .venv/bin/python -m studies.projection [--out runs/projection] [--cycles 3]
+    .venv/bin/python -m studies.bench projection [--out runs/projection] [--cycles 3]
         [--cores 80 256 1024] [--round-factor 0.65] [--efficiency-from runs/bench_parallel]
         [--json F] [--figure F.png]
 
@@ -14,7 +14,7 @@
    worker core spends per solve, restores and messages included), the share of the loop
    outside DEM stepping, and µs per DEM step on the critical path. The machine is shared:
    c is also given at the idle DEM speed (scaled by 547 µs per 1000-particle DEM step,
-   studies/bench_rve.py, over the µs measured).
+   studies/bench/rve.py, over the µs measured).
 2. **The master's serial work at the paper's mesh** (1024 twenty-node elements, 8192 Gauss
    points, ~14,000 free DOFs; CPU seconds of one thread, as a cluster rank has it: the
    machine is shared), with the Newton matrix assembled from the slice's own RVE
@@ -29,7 +29,7 @@
    load steps × rounds per step; DEM core-hours = solves × c / 3600 (the count of the
    issue's earlier ≈ 210); on N cores (one MPI rank the master, N − 1 RVE ranks) a round
    takes ⌈RVEs / (N − 1)⌉ · c / E + t_master, with E the parallel efficiency measured by
-   studies/bench_parallel.py (``--efficiency-from``: its MPI run at the 1-worker runs' DEM
+   studies/bench/parallel.py (``--efficiency-from``: its MPI run at the 1-worker runs' DEM
    speed, since a cluster gives every rank its own core; 1 without one) and
    t_master the master's serial work per round (part 2); wall hours = load steps × rounds
    per step × round; billed core-hours = N × wall hours. E on N cores is the measured one
@@ -60,26 +60,25 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 import numpy as np  # noqa: E402
 
 from coupled.resources import DEM_STEPS_PER_SECOND_MEASURED  # noqa: E402
-from studies.bench_fem import timed_median  # noqa: E402
-from studies.bench_parallel import (balance_at, efficiency_of, run_variant,  # noqa: E402
+from studies.bench.fem import timed_median  # noqa: E402
+from studies.bench.parallel import (balance_at, efficiency_of, run_variant,  # noqa: E402
                                     us_per_dem_step)
 
 CPU = time.process_time    # the master's timings: CPU seconds (the machine is shared)
 
-HERE = Path(__file__).parent
-PAPER = HERE / "scenes" / "paper"
+PAPER = Path(__file__).parents[1] / "scenes" / "paper"   # studies/scenes/paper
 GAUSS_PER_ELEMENT = 8
 AUTHORS_CORE_HOURS = 1900.0        # ~24 h on 80 cores per scene (Guo & Zhao 2016)
 EARLIER_CORE_HOURS = 210.0         # the issue's earlier slice: 0.162 core-s/solve, 5.7 rounds
 TARGET = 0.6                       # the issue's target: <= 0.6 x the earlier projection
-# µs per DEM step of a 1000-particle RVE on an idle core (studies/bench_rve.py, docs/dem.md)
+# µs per DEM step of a 1000-particle RVE on an idle core (studies/bench/rve.py, docs/dem.md)
 IDLE_US_PER_STEP = 1e6 / dict(DEM_STEPS_PER_SECOND_MEASURED)[1000]
 
 
 # ----------------------------------------------------------------------------- 1. slice
 def slice_overrides(scene_path, steps: int, workers: int) -> dict:
     from coupled.scene import load_scene
-    from studies.cli import first_steps
+    from studies.ensemble import first_steps
     base = load_scene(scene_path)
     return {**first_steps(base, steps), "specimen.elements": [1, 1, 1],
             "rve.update": "restore", "rve.restore": "fork", "rve.steps_per_strain": 1e5,
@@ -136,7 +135,7 @@ def slice_tangents(folder: Path) -> list[np.ndarray]:
 # ------------------------------------------------------------------ 2. the master's solve
 def master_solve(seqs: list[np.ndarray], repeats: int = 3, seed: int = 0, log=print) -> dict:
     from coupled.fem.linear import Reuse, solve_linear
-    from studies.bench_fem import newton_system
+    from studies.bench.fem import newton_system
     spec, s, _, assemble = newton_system(1024)
     asm = s.asm
     rng = np.random.default_rng(seed)
@@ -413,7 +412,7 @@ def targets(pr: dict, factor: float) -> list[dict]:
 
 
 def figure(res: dict, path) -> None:
-    from studies.plotting import figure as new_figure, save
+    from coupled.figures import figure as new_figure, save
     pr, med, m = res["projection"], res["slice"]["median"], res["master"]
     scene = next(s for s in paper_scenes() if s["name"] == "cube_ctc")
     eff = pr["efficiency"]
@@ -454,7 +453,7 @@ def main(argv=None):
     ap.add_argument("--round-factor", type=float, default=0.65,
                     help="the rounds per step of a faster solver, as a factor of today's")
     ap.add_argument("--efficiency-from", default="runs/bench_parallel",
-                    help="folder of studies/bench_parallel.py (its MPI efficiency is used)")
+                    help="folder of studies/bench/parallel.py (its MPI efficiency is used)")
     ap.add_argument("--efficiency", type=float, help="use this parallel efficiency instead")
     ap.add_argument("--repeats", type=int, default=3, help="repeats of the timed solves")
     ap.add_argument("--nice", type=int, default=19, help="niceness of the slice runs")

@@ -1,8 +1,8 @@
 """Benchmark of restores: YADE's checkpoint (``loadTmp``) against a copy-on-write fork of the
 process that holds the RVEs (``[rve] restore``: docs/dem.md, "Restores").
 
-    .venv/bin/python studies/bench_restore.py [--sizes 300,1000] [--rves 32] [--repeats 15]
-    .venv/bin/python studies/bench_restore.py --scene [--steps 10] [--spe 1e5,3e5]
+    .venv/bin/python -m studies.bench restore [--sizes 300,1000] [--rves 32] [--repeats 15]
+    .venv/bin/python -m studies.bench restore --scene [--steps 10] [--spe 1e5,3e5]
 
 Part 1 (always): one process holds ``--rves`` resident RVEs of each size, each deformed once
 (a contact network and a collider state, as in a run). Per RVE, medians and spread over
@@ -46,7 +46,7 @@ import numpy as np  # noqa: E402
 from coupled.dem.rve import RVE  # noqa: E402
 from rve_sampling.packing import PackingSpec, prepare_packing  # noqa: E402
 
-HERE = Path(__file__).parent
+SCENES = Path(__file__).parents[1] / "scenes"   # studies/scenes
 
 
 def dense_packing(n: int):
@@ -267,8 +267,8 @@ def part1(sizes, n_rves, repeats):
 def part2(scene_path, steps, spes, out, cycles=1):
     from coupled.run import run_scene
     from coupled.scene import load_scene
-    from studies.bench_coupled import first_steps
-    from studies.cli import packing_provider
+    from rve_sampling.packing import packing_provider
+    from studies.ensemble import first_steps
     variants = [("checkpoint restores (loadTmp)", {"rve.restore": "checkpoint"}),
                 ("fork restores", {"rve.restore": "fork"}),
                 ("serialized (authors)", {"parallel.transport": "serialized",
@@ -362,9 +362,9 @@ def main(argv=None):
     if not a.skip_rve:
         report["rve"] = part1([int(n) for n in a.sizes.split(",")], a.rves, a.repeats)
     if a.scene:
-        scene = a.scene_file or str(HERE / "scenes" / "bench.toml")
+        scene = a.scene_file or str(SCENES / "bench.toml")
         if not Path(scene).exists():
-            scene = str(HERE / "scenes" / "default.toml")
+            scene = str(SCENES / "default.toml")
         report["scene"] = part2(scene, a.steps, [float(x) for x in a.spe.split(",")], a.out,
                                 a.cycles)
     if a.json:

@@ -1,4 +1,4 @@
-"""The measured band, retired in favour of the perturbed ensemble (studies/ensemble.py,
+"""The measured band, retired in favour of the perturbed ensemble (studies/ensemble/,
 docs/ensemble.md): what ``femxdem compare --band BAND_DIR`` still reads of a band folder made
 before. ``femxdem band`` now runs ``femxdem ensemble``; no band is made any more.
 

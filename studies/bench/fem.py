@@ -10,7 +10,7 @@ medians of a few repeats:
   Jacobi-preconditioned BiCGSTAB, the ``auto`` choice of ``SolverOptions``); both solvers
   are timed where affordable.
 
-Usage: ``python studies/bench_fem.py [--sizes 128 1024 8192] [--repeats 3]``
+Usage: ``python -m studies.bench fem [--sizes 128 1024 8192] [--repeats 3]``
 """
 from __future__ import annotations
 
@@ -98,7 +98,7 @@ def main(argv=None):
             print(f"{head} {name:>9} {ts:>8.3f} {1e6 * ts / r['gauss']:>9.1f}", flush=True)
     print("setup = Solver construction (sparsity pattern, once per run); assembly and solve are "
           "per Newton iteration.\nFor scale: one 1000-particle RVE call of 100 DEM steps costs "
-          "~125 ms (docs/results.md, studies/bench_rve.py), i.e. ~125,000 us per Gauss point.")
+          "~125 ms (docs/results.md, studies/bench/rve.py), i.e. ~125,000 us per Gauss point.")
 
 
 if __name__ == "__main__":

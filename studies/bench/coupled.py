@@ -1,9 +1,9 @@
 """Benchmark of the reference scheme's Newton levers (issue 22): today's restore solver, each
 cheap-rounds lever alone, their combination and the authors' serialized transport, side by side
-on one scene, judged against the perturbed ensemble of the reference (studies/ensemble.py,
+on one scene, judged against the perturbed ensemble of the reference (studies/ensemble/,
 docs/ensemble.md).
 
-    .venv/bin/python studies/bench_coupled.py [--scene studies/scenes/bench.toml] [--steps 10]
+    .venv/bin/python -m studies.bench coupled [--scene studies/scenes/bench.toml] [--steps 10]
         [--out runs/bench_coupled] [--members 4] [--repeats 1] [--ensemble DIR]
         [--only 2 cheap-rounds-rate-correction]
 
@@ -59,9 +59,10 @@ from pathlib import Path
 import numpy as np
 
 from coupled.scene import RETIRED, load_scene
-from studies.cli import parse_overrides, first_steps, packing_provider
-from studies.ensemble import (BY_NAME, Ensemble, cost_lines, divergence_line, judge,
-                              leave_one_out, median_range, member_name, member_overrides,
+from rve_sampling.packing import packing_provider
+from studies.cli import parse_overrides
+from studies.ensemble import (BY_NAME, Ensemble, cost_lines, divergence_line, first_steps,
+                              judge, leave_one_out, median_range, member_name, member_overrides,
                               ratio_text, run_cost, run_members, run_one,
                               tolerance_table, verdict_table)
 
@@ -101,7 +102,7 @@ def slug(name: str) -> str:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--scene", default=str(Path(__file__).parent / "scenes" / "bench.toml"))
+    ap.add_argument("--scene", default=str(Path(__file__).parents[1] / "scenes" / "bench.toml"))
     ap.add_argument("--steps", type=int, default=10, help="load steps to run (0: all)")
     ap.add_argument("--out", default="runs/bench_coupled")
     add_members_option(ap)
@@ -235,10 +236,40 @@ def straight_resolves(folder: Path, summary: dict) -> tuple[float | None, float 
     return float(np.mean(np.asarray(rf) <= rtol)), float(np.median(rf))
 
 
+def attempts(folder) -> list[dict]:
+    """The committed attempts of a restore run, from its RVE log: per attempt, each round's
+    iterate's distance to the committed one, |H_k − H*| / |H*| (Frobenius norm over all
+    Gauss points' ∇Δu), and the rounds' force residuals (summary.json)."""
+    from data_schema import read_records
+    folder = Path(folder)
+    rec = read_records(folder / "rve_log.h5", ["iteration", "gauss_point", "grad_du",
+                                               "committed"])
+    residuals = json.loads((folder / "summary.json").read_text())["newton_residuals"]
+    gp, it = rec["gauss_point"], rec["iteration"]
+    points = np.unique(gp)
+    committed = {g: np.flatnonzero((gp == g) & rec["committed"].astype(bool)) for g in points}
+    own = {g: np.flatnonzero(gp == g) for g in points}
+    out = []
+    for j, rf in enumerate(residuals):
+        n = len(rf)
+        h = np.zeros((n, len(points), 3, 3))
+        for p, g in enumerate(points):
+            c = committed[g][j]
+            rows = own[g][np.searchsorted(own[g], c) - n + 1: np.searchsorted(own[g], c) + 1]
+            # (a cut step's sub-steps go on counting the failed attempt's iterations)
+            if len(rows) != n or not np.all(np.diff(it[rows]) == 1):
+                raise ValueError(f"{folder}: attempt {j} of point {g} is not {n} consecutive "
+                                 "rounds")
+            h[:, p] = rec["grad_du"][rows]
+        star = np.linalg.norm(h[-1])
+        out.append({"distance": [float(np.linalg.norm(h[k] - h[-1]) / star) for k in range(n)],
+                    "rf": [float(f) for f in rf]})
+    return out
+
+
 def logged_first_distances(folder: Path) -> list[float]:
     """The committed attempts' first-iterate distances read from the RVE log, for runs made
-    before summary.json recorded them (studies.first_iterate; [] where it cannot tell)."""
-    from studies.first_iterate import attempts
+    before summary.json recorded them (:func:`attempts`; [] where it cannot tell)."""
     try:
         return [a["distance"][0] for a in attempts(folder)]
     except (ValueError, IndexError, KeyError, FileNotFoundError):

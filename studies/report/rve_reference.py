@@ -1,14 +1,14 @@
 """The pure-RVE references of coupled runs (Fig. 6, open circles): a study step.
 
 For each distinct [rve] packing and loading among the runs, the element test of
-``studies/rve_test.py`` (same confining pressure and DEM steps per unit strain) to the runs'
-largest final |ε_a|, written to ``OUT/rve_reference/<path>/`` (``rve_test.nc``,
+``studies/report/rve_test.py`` (same confining pressure and DEM steps per unit strain) to the
+runs' largest final |ε_a|, written to ``OUT/rve_reference/<path>/`` (``rve_test.nc``,
 ``reference.json`` = what it was made for). A folder whose ``reference.json`` matches is
 reused, so a second report runs no DEM. ``femxdem report`` reads these folders
 (:func:`read_reference`) and calls :func:`make_references` only when asked (its default;
 ``--no-rve-reference`` skips both).
 
-``python -m studies.rve_reference RUN_DIR... --out DIR`` makes them without a report.
+``python -m studies.report.rve_reference RUN_DIR... --out DIR`` makes them without a report.
 """
 from __future__ import annotations
 
@@ -28,7 +28,7 @@ FOLDER = "rve_reference"
 def reference_key(run, strain: float) -> dict:
     """What a reference is made for: loading, strain, confining, DEM steps per unit strain
     and the [rve] packing spec of the run's scene."""
-    from .report.runs import packing_spec
+    from .runs import packing_spec
     spec = packing_spec(run.scene)
     return {"path": run.test, "strain": round(float(strain), 6),
             "confining": float(run.scene.loading.confining),
@@ -62,7 +62,7 @@ def make_references(runs, out, log=print) -> list[tuple[Path, bool]]:
     ``out/rve_reference/``: [(folder, cached)]. The first of a loading is ``<path>``, others
     ``<path>-<spec hash>``."""
     from coupled.dem.element_tests import ElementTest
-    from .report.runs import packing_spec
+    from .runs import packing_spec
     from .rve_test import run_rve_test
     made, used = [], set()
     for key, run in wanted_references(runs):
@@ -107,8 +107,9 @@ def rve_reference(runs, out, log=print) -> list[dict]:
 
 
 def main(argv=None) -> int:
-    from .report.runs import load_run
-    ap = argparse.ArgumentParser(prog="python -m studies.rve_reference", description=__doc__,
+    from .runs import load_run
+    ap = argparse.ArgumentParser(prog="python -m studies.report.rve_reference",
+                                 description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("runs", nargs="+", help="run folders made by `femxdem run`")
     ap.add_argument("--out", required=True, type=Path, help="report folder")

@@ -1,13 +1,13 @@
 """The section-4 study: every scene of ``studies/scenes/<scale>/`` run, then the report.
 
-``python -m studies.section4 [--scale small|paper] [--only NAME...] [--report-only]``
+``python -m studies.report.section4 [--scale small|paper] [--only NAME...] [--report-only]``
 
 Each scene ``studies/scenes/<scale>/<name>.toml`` runs into ``runs/<scale>/<name>`` with
 ``femxdem run`` in its own process (YADE never loads in this driver). A run whose
 ``summary.json`` says ``completed`` is skipped; one with a checkpoint continues from it
 (``--resume``); so the study is resumable: start it again after a stop. Then
 ``femxdem report`` writes ``docs/section4/`` over every run of the scale that has results
-(with the pure-RVE references of ``studies/rve_reference.py``, cached in
+(with the pure-RVE references of ``studies/report/rve_reference.py``, cached in
 ``docs/section4/rve_reference/``, unless ``--no-rve-reference``), and puts its Markdown
 between the report markers of ``docs/results.md``.
 Paper-scale scenes use MPI: pass ``--launcher "mpirun -n 80"``.
@@ -22,7 +22,7 @@ import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def scenes(scale: str, only=None) -> list[Path]:
@@ -100,7 +100,7 @@ def make_report(scale: str, runs_root: Path, out: Path, results_md: Path | None,
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m studies.section4", description=__doc__,
+    ap = argparse.ArgumentParser(prog="python -m studies.report.section4", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scale", choices=["small", "paper"], default="small")
     ap.add_argument("--only", nargs="+", metavar="NAME", help="scene names (file stems) to run")

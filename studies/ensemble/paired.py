@@ -11,7 +11,7 @@ setting run is also judged by the verdict, against the ensemble without its own 
 (K − 1 members, their own tolerances, as the leave-one-out check), so that no run is judged
 against a member that shares its path.
 
-    python studies/paired.py studies/ensembles/default studies/ensembles/default-keep-cut
+    python -m studies.ensemble.paired studies/ensembles/default studies/ensembles/default-keep-cut
 """
 from __future__ import annotations
 
@@ -20,7 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-from studies import ensemble as E
+from .quantities import BY_NAME, RunQuantities, read_quantities, run_cost
+from .tolerances import MIN_MEMBERS, Ensemble, tolerances
+from .verdict import judge_against
 
 SIGN_TEST_LEVEL = 0.05
 """One-sided level of the sign test that calls a setting cheaper (or costlier) than its pairs."""
@@ -28,14 +30,14 @@ SIGN_TEST_LEVEL = 0.05
 
 def setting_runs(folder) -> dict[str, Path]:
     """The finished member runs in ``folder`` (``member-KK``, as ``femxdem ensemble`` or
-    :func:`studies.ensemble.run_members` with chosen members writes them): {name: folder}.
+    :func:`studies.ensemble.members.run_members` with chosen members writes them): {name: folder}.
     Pairs need no whole ensemble: a member whose base run has no cut is the same run with
     keep_cut, so the pairs that can differ may be run alone."""
     return {p.name: p for p in sorted(Path(folder).glob("member-*"))
             if (p / "summary.json").exists() and (p / "results.nc").exists()}
 
 
-def pair_rows(base: E.Ensemble, setting: dict[str, Path],
+def pair_rows(base: Ensemble, setting: dict[str, Path],
               kept_out: dict[str, Path] | None = None) -> list[dict]:
     """Per member present in both: its DEM steps, rounds and cut steps without and with the
     setting, their ratio, whether the two runs are the same (every curve and the ε_q field
@@ -47,27 +49,27 @@ def pair_rows(base: E.Ensemble, setting: dict[str, Path],
     if kept_out is None:
         pool = {n: (runs[n], base.costs[n]) for n in base.members}
     else:
-        pool = {n: (q, E.run_cost(f, q)) for n, f in kept_out.items()
-                for q in [E.read_quantities(f)]}
+        pool = {n: (q, run_cost(f, q)) for n, f in kept_out.items()
+                for q in [read_quantities(f)]}
         # a kept-out run is no member: every pair is judged against all of them, once measured
-        tol = E.tolerances(list(runs.values()), refuse_degenerate=False,
-                           minimum=E.MIN_MEMBERS - 1)
+        tol = tolerances(list(runs.values()), refuse_degenerate=False,
+                           minimum=MIN_MEMBERS - 1)
     rows = []
     for name in [n for n in pool if n in setting]:
         theirs, a = pool[name]
-        mine = E.read_quantities(setting[name])
-        b = E.run_cost(setting[name], mine)
-        _, worst = E.judge_against(mine, [q for n, q in runs.items() if n != name], tol)
+        mine = read_quantities(setting[name])
+        b = run_cost(setting[name], mine)
+        _, worst = judge_against(mine, [q for n, q in runs.items() if n != name], tol)
         rows.append(dict(member=name, dem_steps=a["dem_steps"], dem_steps_setting=b["dem_steps"],
                          ratio=b["dem_steps"] / a["dem_steps"], rounds=a["rounds"],
                          rounds_setting=b["rounds"], cut_steps=a["cut_steps"],
                          cut_steps_setting=b["cut_steps"], same=_same(theirs, mine),
-                         passed=worst["distance"] <= 1, worst=E.BY_NAME[worst["name"]].label,
+                         passed=worst["distance"] <= 1, worst=BY_NAME[worst["name"]].label,
                          distance=worst["distance"]))
     return rows
 
 
-def _same(a: E.RunQuantities, b: E.RunQuantities) -> bool:
+def _same(a: RunQuantities, b: RunQuantities) -> bool:
     return all(np.array_equal(getattr(a, k), getattr(b, k))
                for k in ("strain", "sigma_a", "eps_v", "eps_q"))
 
@@ -108,6 +110,8 @@ def verdict_line(s: dict) -> str:
 def markdown(base_dir, setting_dir, rows: list[dict], s: dict) -> str:
     out = [f"# Paired runs: {setting_dir} against {base_dir}", "",
            "Each member run again with the setting, the same perturbation; its verdict is "
+           # (the name of the module when the archives' paired tables were made: the
+           # tables stay the same, studies/ensembles/*-keep-cut/paired*.md)
            "against the ensemble without that member (studies/paired.py).", "",
            f"**{verdict_line(s)}**", "",
            "| member | DEM steps | with the setting | ratio | rounds | with | cut steps | with "
@@ -123,7 +127,7 @@ def markdown(base_dir, setting_dir, rows: list[dict], s: dict) -> str:
 def figure(groups: dict[str, list[dict]], path) -> None:
     """DEM steps of each pair, without the setting against with it, one marker per group
     of pairs (a scene's members, its kept-out runs); below the diagonal: cheaper."""
-    from studies.plotting import figure as new_figure, save
+    from coupled.figures import figure as new_figure, save
     fig, (ax,) = new_figure(width=5.2, height=4.6)
     top = max(max(r["dem_steps"], r["dem_steps_setting"]) for rows in groups.values()
               for r in rows) * 1.05
@@ -156,7 +160,7 @@ def main(argv=None) -> int:
         ap.error("folders come in pairs: BASE SETTING [BASE SETTING ...]")
     tables, groups = [], {}
     for base_dir, setting_dir in zip(a.folders[::2], a.folders[1::2]):
-        base, setting_dir = E.Ensemble.load(base_dir), Path(setting_dir)
+        base, setting_dir = Ensemble.load(base_dir), Path(setting_dir)
         members = pair_rows(base, setting_runs(setting_dir)) \
             if a.figure or not a.kept_out else []
         kept = pair_rows(base, setting_runs(setting_dir / "kept_out"),

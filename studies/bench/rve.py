@@ -1,7 +1,7 @@
 """Benchmark of the RVE engine: DEM steps/s, particle-steps/s, checkpoint and restore cost,
 and what a packing request served from the cache costs.
 
-    .venv/bin/python studies/bench_rve.py [--sizes 100,300,1000] [--steps 2000]
+    .venv/bin/python -m studies.bench rve [--sizes 100,300,1000] [--steps 2000]
 
 One core (OMP_NUM_THREADS=1). Packings come from the cache (prepared on the first run).
 Medians of repeats; the machine is shared, so read ratios rather than absolute numbers.

@@ -17,7 +17,7 @@ from data_schema import history_dataset
 from data_schema.invariants import axial_deviator
 from rve_sampling.packing import PackingSpec, prepare_packing
 
-from .plotting import figure, save
+from coupled.figures import figure, save
 
 
 def run_rve_test(spec: PackingSpec, test: ElementTest, out: Path, diagnostics=(),

@@ -1,7 +1,7 @@
 """Parallel efficiency of the RVE pool: the same run on 1 and 2 local workers and on MPI with
 2 RVE ranks (issue 14, item 5).
 
-    .venv/bin/python -m studies.bench_parallel [--scene studies/scenes/default.toml]
+    .venv/bin/python -m studies.bench parallel [--scene studies/scenes/default.toml]
         [--steps 3] [--cycles 2] [--out runs/bench_parallel] [--json F] [--nice 19]
 
 Each variant is one ``femxdem run`` of the scene's first ``--steps`` load steps with
@@ -39,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-HERE = Path(__file__).parent
+SCENES = Path(__file__).parents[1] / "scenes"   # studies/scenes
 EXE = str(Path(sys.executable).with_name("femxdem"))
 MPIRUN = ["mpirun", "--allow-run-as-root", "--oversubscribe"]
 VARIANTS = (("local, 1 worker", 1, {"parallel.backend": "local", "parallel.workers": 1}),
@@ -49,7 +49,7 @@ VARIANTS = (("local, 1 worker", 1, {"parallel.backend": "local", "parallel.worke
 
 def overrides(scene_path: str, steps: int) -> dict:
     from coupled.scene import load_scene
-    from studies.cli import first_steps
+    from studies.ensemble import first_steps
     return {**first_steps(load_scene(scene_path), steps), "rve.update": "restore"}
 
 
@@ -254,7 +254,7 @@ def efficiency_of(out) -> dict | None:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--scene", default=str(HERE / "scenes" / "default.toml"))
+    ap.add_argument("--scene", default=str(SCENES / "default.toml"))
     ap.add_argument("--steps", type=int, default=3, help="first N load steps")
     ap.add_argument("--cycles", type=int, default=2, help="the variants in turn, N times")
     ap.add_argument("--out", default="runs/bench_parallel")

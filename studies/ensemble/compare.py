@@ -13,8 +13,8 @@ median with their spread, and the candidate drawn over the ensemble's envelope: 
 ε_v curves (``ensemble_curves.png``) and the last step's ε_q field as a profile
 (``ensemble_eps_q.png``).
 
-``--band BAND_DIR`` (a folder of the retired ``femxdem band``, studies/band.py) still judges
-with the old band when no ensemble is given. Without either there is no verdict: a fixed
+``--band BAND_DIR`` (a folder of the retired ``femxdem band``, studies/ensemble/band.py) still
+judges with the old band when no ensemble is given. Without either there is no verdict: a fixed
 percentage is not a measure of what two reference runs agree to.
 """
 from __future__ import annotations
@@ -31,8 +31,9 @@ from coupled.errors import UserError
 from coupled.run_folder import AtomicFolder, check_new_output, require_run
 from data_schema import read_records
 
-from .ensemble import ratio_text
-from .plotting import figure, save
+from coupled.figures import figure, save
+
+from .tables import ratio_text
 
 
 RUN_NEEDS = ("results.nc", "summary.json")
@@ -92,7 +93,7 @@ def compare(pure_dir, surr_dir, out, overwrite: bool = False, band=None, ensembl
     inputs are not finished runs of one mesh, or ``out`` exists and not ``overwrite``.
     ``ensemble``: an ensemble folder (``femxdem ensemble``); it takes precedence over
     ``band``: a band folder of the retired ``femxdem band`` or a loaded
-    :class:`studies.band.Band`. The result's ``ok`` is True (PASS), False (FAIL) or None
+    :class:`studies.ensemble.band.Band`. The result's ``ok`` is True (PASS), False (FAIL) or None
     (no verdict); ``verdict`` its line, ``notes`` more lines for the terminal."""
     check_inputs(pure_dir, surr_dir)
     check_new_output(out, overwrite, "a comparison report", own_names=REPORT_FILES)
@@ -117,7 +118,7 @@ def compare(pure_dir, surr_dir, out, overwrite: bool = False, band=None, ensembl
 def load_ensemble(folder):
     """The ensemble of ``folder`` (``femxdem ensemble``), its members inside ``folder`` by
     name; UserError naming the folder when it is no ensemble or a member is missing."""
-    from .ensemble import Ensemble
+    from .tolerances import Ensemble
     folder = Path(folder)
     if not folder.is_dir():
         raise UserError(f"--ensemble {folder}: " + ("a file, not a folder" if folder.exists()
@@ -154,7 +155,8 @@ class Judged:
 def judge_against(candidate, folder) -> Judged:
     """The candidate run judged against the ensemble in ``folder``; UserError (naming the
     folder) for a folder that is no ensemble or a candidate of another mesh."""
-    from .ensemble import judge, read_quantities, run_cost
+    from .quantities import read_quantities, run_cost
+    from .verdict import judge
     ens = load_ensemble(folder)
     first = Path(next(iter(ens.members.values())))
     mine, theirs = _gauss_points(Path(candidate)), _gauss_points(first)
@@ -189,7 +191,7 @@ def _distance_text(d: float) -> str:
 def ensemble_section(j: Judged, figures: list[str]) -> list[str]:
     """Markdown: every quantity's deviation and tolerance, the cost against the members,
     and the two figures over the ensemble's envelope."""
-    from .report.render import md_table
+    from ..report.render import md_table
     v = j.verdict
     rows = []
     for r in v.rows:
@@ -238,7 +240,7 @@ def ensemble_figures(j: Judged, out: Path) -> list[str]:
     """ENSEMBLE_CURVES: σ_a and ε_v of the members (each thin, their min–max shaded, their
     mean) and the candidate; ENSEMBLE_EPS_Q: the last step's ε_q at the Gauss points sorted
     by the members' mean, their min–max and the candidate's points (when it has that step)."""
-    from .ensemble import reference_of
+    from .tolerances import reference_of
     ref, runs, cand, v = reference_of(j.runs), j.runs, j.candidate, j.verdict
     x = 100 * ref.strain
     fig, axes = figure(2, width=5.6, height=4.4)
@@ -375,10 +377,10 @@ def _write_report(pure: dict, surr: dict, out: Path, band=None, judged: Judged |
                f"relative L2 difference {eq['relative_l2']:.3g}"]
     md += ["", f"![The reference and the candidate: σ_a and its difference]({CURVES})", ""]
     if judged is not None:
-        from .ensemble import cost_lines, divergence_line, tolerance_table
+        from .tables import cost_lines, divergence_line, tolerance_table
         md += ["## The ensemble", "", divergence_line(judged.ensemble), "",
                *tolerance_table(judged.ensemble), "", *cost_lines(judged.ensemble), ""]
-    from .report.render import markdown_to_html
+    from ..report.render import markdown_to_html
     (out / "report.md").write_text("\n".join(md))
     (out / "report.html").write_text(markdown_to_html("\n".join(md), out, title=title[2:]))
     if band is not None:
