@@ -188,7 +188,7 @@ def test_bad_scene_is_refused_before_any_dem(tmp_path):
 
 
 # one 20-node element, smooth platens, all 8 Gauss points the same packing (issue 4's check;
-# the study studies/single_element.py ran it over rates and load steps: docs/results.md)
+# studies/single_element.py, removed in 33a4350, ran it over rates and load steps: docs/results.md)
 SINGLE_ELEMENT = """
 [specimen]
 size = [0.05, 0.05, 0.05]
