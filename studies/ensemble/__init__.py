@@ -28,25 +28,25 @@ verdict names the worst. A quantity whose members do not diverge (σ̂ below 1e-
 makes the ensemble degenerate: refused, never used as a zero band.
 
 One job per module: :mod:`.members` runs, archives and seeds the runs; :mod:`.quantities`
-reads a run (its quantities of interest and its cost); :mod:`.tolerances` measures the
+reads a run (its quantities of interest and its cost); :mod:`.tolerance` measures the
 ensemble (means, deviations, σ̂ and T); :mod:`.verdict` judges a run against it;
 :mod:`.tables` writes the report's lines; :mod:`.candidates` holds the tables of runs a study
-may judge, :mod:`.study` runs one (``femxdem ensemble``). Beside them: :mod:`.compare`
+may judge, :mod:`.campaign` runs one (``femxdem ensemble``). Beside them: :mod:`.compare`
 (``femxdem compare``), :mod:`.paired` (a setting judged by pairs: ``python -m
 studies.ensemble.paired``) and :mod:`.band` (the retired band that ``compare --band`` reads).
 """
+from .campaign import study, study_overrides
 from .candidates import CHECKS, POWER, VARIANTS
 from .members import (PERTURBATION, RECORD, archive_run, finished, first_steps, member_name,
                       member_overrides, run_members, run_one, same_scene, seed_from_archive)
 from .quantities import (BY_NAME, COMPLETED, LOG_WORK, QUANTITIES, Quantity, RunQuantities,
                          band_geometry, log_work, median_range, read_quantities, run_cost,
                          solve_equivalents_of_log)
-from .study import study, study_overrides
 from .tables import (cost_lines, divergence_line, ratio_text, report_lines, tolerance_table,
                      verdict_table)
-from .tolerances import (ALPHA, BAND_STEP, DEGENERATE, MIN_MEMBERS, DegenerateEnsemble,
-                         Ensemble, Reference, Tolerance, deviations, divergence, reference_of,
-                         resolution, to_json, tolerances)
+from .tolerance import (ALPHA, BAND_STEP, DEGENERATE, MIN_MEMBERS, DegenerateEnsemble,
+                        Ensemble, Reference, Tolerance, deviations, divergence, reference_of,
+                        resolution, to_json, tolerances)
 from .verdict import Verdict, cost_ratio, judge, judge_against, judge_quantities, leave_one_out
 
 # the names of the one-module ensemble.py, for code written against it (studies.convergence)

@@ -118,7 +118,7 @@ def compare(pure_dir, surr_dir, out, overwrite: bool = False, band=None, ensembl
 def load_ensemble(folder):
     """The ensemble of ``folder`` (``femxdem ensemble``), its members inside ``folder`` by
     name; UserError naming the folder when it is no ensemble or a member is missing."""
-    from .tolerances import Ensemble
+    from .tolerance import Ensemble
     folder = Path(folder)
     if not folder.is_dir():
         raise UserError(f"--ensemble {folder}: " + ("a file, not a folder" if folder.exists()
@@ -240,7 +240,7 @@ def ensemble_figures(j: Judged, out: Path) -> list[str]:
     """ENSEMBLE_CURVES: σ_a and ε_v of the members (each thin, their min–max shaded, their
     mean) and the candidate; ENSEMBLE_EPS_Q: the last step's ε_q at the Gauss points sorted
     by the members' mean, their min–max and the candidate's points (when it has that step)."""
-    from .tolerances import reference_of
+    from .tolerance import reference_of
     ref, runs, cand, v = reference_of(j.runs), j.runs, j.candidate, j.verdict
     x = 100 * ref.strain
     fig, axes = figure(2, width=5.6, height=4.4)

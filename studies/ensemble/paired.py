@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from .quantities import BY_NAME, RunQuantities, read_quantities, run_cost
-from .tolerances import MIN_MEMBERS, Ensemble, tolerances
+from .tolerance import MIN_MEMBERS, Ensemble, tolerances
 from .verdict import judge_against
 
 SIGN_TEST_LEVEL = 0.05

@@ -3,7 +3,7 @@ judged run, and the whole ``ensemble.md`` of a study."""
 from __future__ import annotations
 
 from .quantities import BY_NAME, QUANTITIES
-from .tolerances import Ensemble
+from .tolerance import Ensemble
 from .verdict import Verdict
 
 

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .quantities import BY_NAME, COMPLETED, QUANTITIES, RunQuantities, read_quantities, run_cost
-from .tolerances import MIN_MEMBERS, Ensemble, Tolerance, deviations, reference_of, tolerances
+from .tolerance import MIN_MEMBERS, Ensemble, Tolerance, deviations, reference_of, tolerances
 
 
 @dataclass

@@ -12,7 +12,7 @@ tolerance T (the path scatter's prediction bound), the worst one named. Two kind
   steps per unit strain), the solver variants, the first iterate, the transport, the RVE
   update scheme. Their distance is numerical error: the physics is the members'.
 * **realization**: other packing seeds at the members' RVE size (the physics scatter of the
-  scene, studies/ensemble/study.py's realizations), and other RVE sizes at three seeds each. A
+  scene, studies/ensemble/campaign.py's realizations), and other RVE sizes at three seeds each. A
   single packing's distance mixes the size effect with the realization scatter, so the sizes
   are compared by their seeds' means (:func:`sizes`), in units of the seeds' standard error.
 

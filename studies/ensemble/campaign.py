@@ -9,7 +9,7 @@ from pathlib import Path
 from .candidates import CHECKS, POWER, VARIANTS
 from .members import PERTURBATION, first_steps, run_members, run_one, seed_from_archive
 from .tables import report_lines
-from .tolerances import MIN_MEMBERS, Ensemble
+from .tolerance import MIN_MEMBERS, Ensemble
 from .verdict import judge, leave_one_out
 
 
