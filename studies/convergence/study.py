@@ -164,7 +164,7 @@ class Spec:
         """The study's scene: [set] and the first ``steps`` load steps, no figures or VTK,
         checkpoints every 5 steps (a member resumes after a stop)."""
         from coupled.scene import load_scene
-        from studies.cli import first_steps
+        from studies.ensemble import first_steps
         over = dict(self.set)
         if self.steps:
             over.update(first_steps(load_scene(self.scene, over), self.steps))
