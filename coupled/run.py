@@ -102,7 +102,6 @@ class Run:
         self.scene, self.out, self.log = scene, Path(out), log
         self.resume = resume
         self.t_start = time.perf_counter()
-        self._warned_noise = False
         if predictor is not None and scene.material.kind != "dem":
             raise ValueError("a warm start (--surrogate) needs material.kind = 'dem': it is "
                              "a Newton matrix learned from RVE solves")
@@ -222,7 +221,6 @@ class Run:
                 break
             t1 = time.perf_counter()
             self._progress(rec, n_load, t_loop)
-            self._warn_noise_floor()
             self.outputs.step(rec, self.solver, self.model,
                               final=rec.step == n_load and rec.completes_step)
             k = sc.outputs.checkpoint_every
@@ -250,16 +248,6 @@ class Run:
             self.solve_log.close()
         self.model.close()
         return summary
-
-    def _warn_noise_floor(self):
-        """Once: a force tolerance below the DEM's measured residual noise cannot be met."""
-        sigma, rtol = self.solver.noise, self.scene.solver.rtol_force
-        if np.isfinite(sigma) and sigma >= rtol and not self._warned_noise:
-            self._warned_noise = True
-            self.log(f"warning: solver.rtol_force = {rtol:g} is below the measured residual "
-                     f"noise of the DEM map, sigma = {sigma:.3g}: Newton tails stall there; "
-                     f"stalled tails are accepted within rtol + {self.scene.solver.noise_k:g} "
-                     f"sigma, at most {1 + self.scene.solver.noise_cap:g} rtol")
 
     def _plan_step(self):
         """Diagnostics everywhere only where fields are written; the tracked points always."""
@@ -315,8 +303,6 @@ class Run:
             "failed_attempt_rounds": sum(r.failed_rounds for r in recs),
             "failed_attempt_rounds_per_step": [sum(r.failed_rounds for r in v)
                                                for v in steps.values()],
-            "cheap_rounds": sum(r.cheap_rounds for r in recs),
-            "confirm_residuals": [[float(f) for f in r.confirm_residuals] for r in recs],
             "restores": work["restores"],
             "resumed_after_step": self.first_step - 1 if self.resume else None,
             "first_iterate": self._first_iterate_summary(recs),
@@ -332,9 +318,6 @@ class Run:
             "scheme": {"update": self.scene.rve.update if self.scene.material.kind == "dem"
                        else None, "transport": self.scene.parallel.transport,
                        "solver": dict(self.scene.data["solver"])},
-            "noise": {"sigma": self.solver.noise if np.isfinite(self.solver.noise) else None,
-                      "history": self.solver.noise_history,
-                      "stagnation_exits": self.solver.stagnation_exits},
             # Newton corrections solver.iterate_bound scaled back (a resumed run: its last part)
             "bounded_corrections": self.solver.bounded_corrections,
             "peak_axial_stress": max((r.nominal_axial_stress for r in recs), default=0.0),
@@ -383,26 +366,14 @@ class Run:
 
 
 def solver_options(scene: Scene) -> SolverOptions:
-    """The Newton options of a scene's [solver] section (validated there). The noise probe
-    re-solves the converged increment, which only restore updates repeat exactly."""
+    """The Newton options of a scene's [solver] section (validated there)."""
     sv = scene.solver
-    repeatable = scene.material.kind != "dem" or scene.rve.update == "restore"
-    return SolverOptions(rtol_force=sv.rtol_force, rtol_disp=sv.rtol_disp,
-                         criterion=sv.criterion, max_iter=sv.max_iterations,
-                         max_cuts=sv.max_cuts, substeps=sv.substeps,
-                         keep_cut=sv.keep_cut,
+    return SolverOptions(rtol_force=sv.rtol_force, max_iter=sv.max_iterations,
+                         max_cuts=sv.max_cuts, substeps=sv.substeps, keep_cut=sv.keep_cut,
                          anderson=sv.anderson, predictor=sv.predictor,
                          min_jacobian_ratio=sv.min_jacobian_ratio,
-                         tangent_floor=sv.tangent_floor, secant=sv.secant,
-                         secant_floor=sv.secant_floor, secant_mode=sv.secant_mode,
-                         noise_every=sv.noise_every if repeatable else 0,
-                         noise_k=sv.noise_k, noise_cap=sv.noise_cap,
-                         stagnation=sv.stagnation,
-                         anderson_noise=sv.anderson_noise,
-                         anderson_restart=sv.anderson_restart, noise_seed=scene.scene.seed,
-                         perturbation=sv.perturbation,
+                         tangent_floor=sv.tangent_floor, perturbation=sv.perturbation,
                          perturbation_seed=sv.perturbation_seed,
-                         trial_rate=sv.trial_rate, rate_correction=sv.rate_correction,
                          iterate_bound=sv.iterate_bound)
 
 

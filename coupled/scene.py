@@ -165,9 +165,6 @@ SECTIONS: dict[str, list[Key]] = {
             "0.01 costs 2.4x and FAILs on the default scene at 1.04x T (its ε_q field; the peak "
             "3.5 % lower): the reference's own tolerance error is at the ensemble's tolerance",
             positive=True),
-        Key("rtol_disp", "float", _SOLVER.rtol_disp, "the authors' ||δu||/||Δu|| criterion", positive=True),
-        Key("criterion", "str", _SOLVER.criterion, "which criterion decides",
-            choices=("force", "disp", "both", "either")),
         Key("max_iterations", "int", _SOLVER.max_iter, "Newton iterations per attempt; <= 200 bounds the RVE "
             "solves of one attempt", lo=1, hi=200),
         Key("max_cuts", "int", _SOLVER.max_cuts, "halvings of a step that does not converge; <= 20 (a step "
@@ -185,10 +182,8 @@ SECTIONS: dict[str, list[Key]] = {
             "changes, 0.60x on the default scene, 0.83x on the benchmark scene, every run "
             "PASSing its ensemble; a stored scene without the key (runs before) reads false"),
         Key("predictor", "str", _SOLVER.predictor, "first Newton iterate of a step: the previous "
-            "step's increment scaled ('extrapolate'), the committed tangent ('tangent', as "
-            "the authors), or one linear solve with every Gauss point's committed tangent "
-            "softened along its last committed increment by that increment's secant "
-            "('secant'; 'extrapolate' at the first step)", choices=PREDICTORS),
+            "step's increment scaled ('extrapolate'; the tangent's at the first step), or the "
+            "committed tangent's solve ('tangent', as the authors)", choices=PREDICTORS),
         Key("perturbation", "float", _SOLVER.perturbation, "an ensemble member's seeded "
             "perturbation of each step's first Newton iterate (every free DOF × (1 + "
             "perturbation·ξ)): no physics, it reveals the path's scatter (femxdem ensemble; "
@@ -208,54 +203,6 @@ SECTIONS: dict[str, list[Key]] = {
             "where RVEs lose contacts (extension at low mean stress)", lo=0.0, hi=1.0),
         Key("min_jacobian_ratio", "float", _SOLVER.min_jacobian_ratio, "stop when an element's min/max det J falls "
             "below this", lo=0.0, hi=1.0),
-        Key("secant", "bool", _SOLVER.secant, "soften every Gauss point's Newton matrix along its last "
-            "committed increment and the step's trial pairs (a positive-definite rank-one "
-            "secant correction of eq. 9; the stress never sees it). Measured on the small "
-            "default scene (one run, mode 'iterate'): PASS at 1.07x the ensemble members' "
-            "cost, FAIL on plane strain (pre-peak ε_v 2.9x T) at 0.85x (docs/results.md)"),
-        Key("secant_floor", "float", _SOLVER.secant_floor, "trust a pair only when its secant is at least this "
-            "fraction of eq. 9's stiffness along it (softer: the peak, softening or DEM noise; "
-            "eq. 9 is kept there)", positive=True, hi=1.0),
-        Key("secant_mode", "str", _SOLVER.secant_mode, "with secant = true: soften along the last "
-            "committed increment, pairs below secant_floor ignored ('committed'), or along "
-            "the current Newton iterate's increment with the committed pair's secant ratio "
-            "clipped to [secant_floor, 1] ('iterate'; a correction that raises the residual "
-            "by > 20 % drops it for the attempt)", choices=("committed", "iterate")),
-        Key("noise_every", "int", _SOLVER.noise_every, "noise-aware convergence: measure the DEM map's "
-            "residual noise σ̂ at a stalled Newton tail, at most once every k steps (2 extra RVE "
-            "rounds and a re-solve, restore updates only), and accept stalled tails within "
-            "rtol_force + noise_k·σ̂; 0: off. Off by default: on the small default scene "
-            "the acceptance FAILed the ensemble verdict alone (1.35 x T) and with the secant "
-            "matrix in 1 of 3 runs (1.30 x T), at 0.56-0.66x the members' DEM steps; on "
-            "plane strain it passed at 1.00x, saving nothing (docs/results.md)",
-            lo=0, hi=100000),
-        Key("noise_k", "float", _SOLVER.noise_k, "accept a stagnating Newton tail once rf <= rtol_force + "
-            "noise_k·σ̂ (and cut a step only above that band)", lo=0.0, hi=10.0),
-        Key("noise_cap", "float", _SOLVER.noise_cap, "the band never exceeds (1 + noise_cap)·rtol_force, "
-            "whatever σ̂ says", lo=0.0, hi=10.0),
-        Key("stagnation", "int", _SOLVER.stagnation, "iterations of progress below σ̂ that make a tail "
-            "stagnant", lo=1, hi=50),
-        Key("anderson_noise", "bool", _SOLVER.anderson_noise, "once σ̂ is known: drop Anderson secants within "
-            "the noise and regularize the mixing with σ̂²"),
-        Key("anderson_restart", "float", _SOLVER.anderson_restart, "restart the Anderson history when the residual "
-            "rises by more than this factor (0: never)", lo=0.0, hi=10.0),
-        Key("trial_rate", "float", _SOLVER.trial_rate, "cheap rounds: Newton's rounds run the "
-            "RVEs at trial_rate × rve.steps_per_strain DEM steps per unit strain (from the "
-            "same start-of-step state); when a cheap round converges, or the cheap tail "
-            "stalls (solver.stagnation), that (best) iterate is solved once more at the "
-            "scene's rate and commits if it converges, else Newton goes on at the scene's "
-            "rate from it: what commits is always a solve at the scene's rate. 1: off. "
-            "Measured at 0.3 on the small default scene (3 runs): PASS, 1.11x the members' "
-            "DEM steps; after the peak no re-solve passed at once (0 of 33, rf median 0.058)",
-            positive=True, hi=1.0),
-        Key("rate_correction", "int", _SOLVER.rate_correction, "when the straight re-solve "
-            "of a cheap iterate does not converge, go back to cheap rounds with every "
-            "point's cheap stress offset by (scene-rate stress − cheap stress) at that "
-            "iterate, at most this many times an attempt (0: off; the straight phase "
-            "follows). Needs solver.trial_rate < 1. Measured with trial_rate 0.3 on the "
-            "small default scene (3 runs): PASS, 0.84x the members' DEM steps (inside their "
-            "spread, 0.76-1.23); on plane strain FAIL (pre-peak σ_a 1.79x T) at 0.83x",
-            lo=0, hi=10),
     ],
     "parallel": [
         Key("backend", "str", "local", "where RVEs live: local processes, MPI ranks, or this "
@@ -332,34 +279,113 @@ SECTION_NOTES: dict[str, str] = {
         "and 0.98×; p = 0.00012), every one PASSes (≤ 0.95 × T); with the benchmark scene "
         "(0.83× its members' median, below every member) and the default scene itself "
         "(0.60×, below every member) keep_cut is the default since 2026-12-23. Runs "
-        "stored before lack the key and read it as false (CHANGED_DEFAULTS)."),
+        "stored before lack the key and read it as false (CHANGED_DEFAULTS). The variants "
+        "that never became a default (the displacement criterion, the secant Newton matrix "
+        "and first iterate, the noise-aware convergence, cheap rounds and their rate "
+        "correction) were deleted on 2026-12-24: one solver is left (docs/fem.md; the "
+        "retired keys below)."),
 }
 
 
 class Retired(NamedTuple):
-    """A scene key that was measured and deleted. A document may still give it at
-    ``value``, its old default (what every run did without it: stored scenes of old runs
+    """A scene key that was measured and deleted on ``date``. A document may still give it
+    at ``value``, its old default (what every run did without it: stored scenes of old runs
     have it), and it is dropped; any other value is refused, saying ``why`` (the
     measurement, one line) and what is ``left`` for the same purpose."""
 
     value: Any
+    date: str
     why: str
     left: str
 
 
+# the one solver (2026-12-24): what the ensemble verdict measured and never made a default
+_SECANT_WHY = ("a setting of the secant Newton matrix (solver.secant, retired with it: it "
+               "FAILed plane strain at 2.9x T, docs/results.md)")
+_SECANT_LEFT = ("the eq. 9 Newton matrix with solver.anderson and solver.tangent_floor; a "
+                "learned Newton matrix: femxdem run --surrogate MODEL")
+_NOISE_WHY = ("a setting of the noise-aware convergence (solver.noise_every, retired with it: "
+              "it FAILed the small default scene at 1.35 x T, docs/results.md)")
+_NOISE_LEFT = ("solver.rtol_force (a step commits only within it), solver.max_iterations, "
+               "solver.max_cuts")
+_CHEAP_LEFT = ("every Newton round at the scene's DEM rate (rve.steps_per_strain); "
+               "solver.iterate_bound bounds what one round costs")
+ONE_SOLVER = "2026-12-24"
+
 RETIRED: dict[tuple[str, str], Retired] = {
     ("solver", "stall_cut"): Retired(
-        False, "stopping a Newton attempt at a stalled tail and cutting from its best "
-        "iterate lost: on the small default scene (one run) the sub-steps' tails stalled at "
-        "the same floor, cuts cascaded to 1/16 sub-steps at step 6, the run was stopped "
-        "unfinished", "solver.max_cuts (step cuts), solver.noise_every (the noise-aware "
-        "acceptance of stalled tails)"),
+        False, "2026-12-18", "stopping a Newton attempt at a stalled tail and cutting from "
+        "its best iterate lost: on the small default scene (one run) the sub-steps' tails "
+        "stalled at the same floor, cuts cascaded to 1/16 sub-steps at step 6, the run was "
+        "stopped unfinished", "solver.max_cuts (step cuts)"),
     ("solver", "two_pass"): Retired(
-        False, "cheap rounds continuing by corrections from the previous trial's RVE state "
-        "gained nothing: on the 60-particle test scene (one run) 4.25 full-solve "
-        "equivalents per step against 4.24 without it (the straight re-solves gave rf "
-        "0.049-0.072)", "solver.trial_rate (cheap rounds from the start-of-step state), "
-        "solver.rate_correction"),
+        False, "2026-12-18", "cheap rounds continuing by corrections from the previous "
+        "trial's RVE state gained nothing: on the 60-particle test scene (one run) 4.25 "
+        "full-solve equivalents per step against 4.24 without it (the straight re-solves "
+        "gave rf 0.049-0.072)", _CHEAP_LEFT),
+    ("solver", "rtol_disp"): Retired(
+        0.01, ONE_SOLVER, "the authors' ||δu||/||Δu|| tolerance, read only by solver.criterion "
+        "= 'disp', 'both' or 'either' (retired with it)", "solver.rtol_force (||δu||/||Δu|| "
+        "is still recorded per iteration: the records' disp_residuals)"),
+    ("solver", "criterion"): Retired(
+        "force", ONE_SOLVER, "the force criterion is the only one the defaults and every "
+        "ensemble verdict were measured with (solver.rtol_force, docs/results.md); the "
+        "displacement criterion ('disp', 'both', 'either') never decided a judged run",
+        "solver.rtol_force"),
+    ("solver", "secant"): Retired(
+        False, ONE_SOLVER, "the secant Newton matrix (eq. 9 softened along each Gauss point's "
+        "increments) measured on the small default scene (one run, mode 'iterate'): PASS at "
+        "1.07x the ensemble members' cost, FAIL on plane strain (pre-peak ε_v 2.9x T) at "
+        "0.85x (docs/results.md)", _SECANT_LEFT),
+    ("solver", "secant_floor"): Retired(0.2, ONE_SOLVER, _SECANT_WHY, _SECANT_LEFT),
+    ("solver", "secant_mode"): Retired("committed", ONE_SOLVER, _SECANT_WHY, _SECANT_LEFT),
+    ("solver", "noise_every"): Retired(
+        0, ONE_SOLVER, "the noise-aware acceptance of stalled Newton tails (the DEM map's "
+        "residual noise σ̂ measured, tails within rtol_force + noise_k·σ̂ accepted) FAILed the "
+        "ensemble verdict on the small default scene alone (1.35 x T) and with the secant "
+        "matrix in 1 of 3 runs (1.30 x T), at 0.56-0.66x the members' DEM steps; on plane "
+        "strain it passed at 1.00x, saving nothing (docs/results.md)", _NOISE_LEFT),
+    ("solver", "noise_k"): Retired(2.0, ONE_SOLVER, _NOISE_WHY, _NOISE_LEFT),
+    ("solver", "noise_cap"): Retired(1.0, ONE_SOLVER, _NOISE_WHY, _NOISE_LEFT),
+    ("solver", "stagnation"): Retired(2, ONE_SOLVER, _NOISE_WHY, _NOISE_LEFT),
+    ("solver", "anderson_noise"): Retired(True, ONE_SOLVER, _NOISE_WHY,
+                                          "solver.anderson (the mixing depth)"),
+    ("solver", "anderson_restart"): Retired(
+        0.0, ONE_SOLVER, "restarting the Anderson history when the residual rises, a companion "
+        "of the noise-aware convergence (solver.noise_every, retired with it: it FAILed the "
+        "small default scene at 1.35 x T), never measured to pay",
+        "solver.anderson (the mixing depth)"),
+    ("solver", "trial_rate"): Retired(
+        1.0, ONE_SOLVER, "cheap rounds (Newton's rounds at trial_rate × the DEM rate, the "
+        "converged iterate solved again at the scene's rate) measured at 0.3 on the small "
+        "default scene (3 runs): PASS, but 1.11x the members' DEM steps; after the peak no "
+        "re-solve passed at once (0 of 33, rf median 0.058)", _CHEAP_LEFT),
+    ("solver", "rate_correction"): Retired(
+        0, ONE_SOLVER, "the rate correction of cheap rounds measured with trial_rate 0.3 on "
+        "the small default scene (3 runs): PASS, 0.84x the members' DEM steps (inside their "
+        "spread, 0.76-1.23); on plane strain FAIL (pre-peak σ_a 1.79x T) at 0.83x",
+        _CHEAP_LEFT),
+}
+
+
+class RetiredValue(NamedTuple):
+    """A value of a kept key that was measured and deleted on ``date``: refused, saying
+    ``why`` and what is ``left``."""
+
+    date: str
+    why: str
+    left: str
+
+
+RETIRED_VALUES: dict[tuple[str, str, Any], RetiredValue] = {
+    ("solver", "predictor", "secant"): RetiredValue(
+        ONE_SOLVER, "the secant first iterate (one linear solve with every point's committed "
+        "tangent softened along its last increment) was never judged by the ensemble; on the "
+        "dilatant law of surrogate/synthetic.py its first residuals were 0.11-0.12 against "
+        "extrapolation's 0.04 (a rank-one scaling along the increment cannot give the "
+        "lateral, dilatant part of the stress change: docs/fem.md)",
+        "solver.predictor = \"extrapolate\" (the default) or \"tangent\"; a learned first "
+        "iterate: femxdem run --surrogate MODEL (kind response)"),
 }
 
 
@@ -373,9 +399,21 @@ CHANGED_DEFAULTS: dict[tuple[str, str], Any] = {
 entry; a default changed later does, or old runs would read as another scene."""
 
 
-def _drop_retired(raw, what: str):
+def _same_value(given, old) -> bool:
+    """``given`` is ``old``: a bool only as that bool, a number as that number (1 reads as
+    1.0, as the key read it), a string as that string."""
+    if isinstance(old, bool) or isinstance(given, bool):
+        return given is old
+    if isinstance(old, numbers.Real):
+        return isinstance(given, numbers.Real) and given == old
+    return type(given) is type(old) and given == old
+
+
+def _drop_retired(raw, what: str, refuse: bool = True):
     """``raw`` without the :data:`RETIRED` keys it gives at their old value (which keeps
-    the behaviour: dropped silently); SceneError for one at any other value."""
+    the behaviour: dropped silently); SceneError for one at any other value, and for a
+    :data:`RETIRED_VALUES` value of a kept key (``refuse=False``: dropped too, the value
+    read as the key's default)."""
     if not isinstance(raw, dict):
         return raw   # validate_table names it
     out = dict(raw)
@@ -384,12 +422,19 @@ def _drop_retired(raw, what: str):
         if not isinstance(table, dict) or key not in table:
             continue
         value = table[key]
-        if type(value) is not type(r.value) or value != r.value:
+        if refuse and not _same_value(value, r.value):
             raise SceneError(
-                f"{what}: [{sec}].{key} was deleted: {r.why}. Only its old value "
+                f"{what}: [{sec}].{key} was deleted on {r.date}: {r.why}. Only its old value "
                 f"{_toml_value(r.value)} is accepted (and ignored), got {_toml_value(value)}; "
                 f"what is left: {r.left}")
         out[sec] = {k: v for k, v in table.items() if k != key}
+    for (sec, key, value), r in RETIRED_VALUES.items():
+        table = out.get(sec)
+        if isinstance(table, dict) and key in table and _same_value(table[key], value):
+            if refuse:
+                raise SceneError(f"{what}: [{sec}].{key} = {_toml_value(value)} was deleted "
+                                 f"on {r.date}: {r.why}; what is left: {r.left}")
+            out[sec] = {k: v for k, v in table.items() if k != key}
     return out
 
 
@@ -725,9 +770,6 @@ def _check_parallel_and_outputs(d):
 
 def _check_solver(d):
     sv = d["solver"]
-    if sv["rate_correction"] and sv["trial_rate"] >= 1.0:
-        _fail("solver", "rate_correction", f"needs solver.trial_rate < 1 (it corrects the "
-              f"cheap rate's stress), got trial_rate = {sv['trial_rate']!r}")
     if 0.0 < sv["iterate_bound"] < 1.0:
         _fail("solver", "iterate_bound", f"must be 0 (unbounded) or >= 1 (a bound below the "
               f"step's own size would stop Newton short), got {sv['iterate_bound']!r}")
@@ -767,10 +809,12 @@ def _validate_section(given, sec: str, keys: list[Key], what: str) -> dict:
     return out
 
 
-def validate_scene(raw: dict, source: str = "", path: str = "") -> Scene:
-    """Check every section and key of a parsed TOML document; fill defaults."""
+def validate_scene(raw: dict, source: str = "", path: str = "", reading: bool = False) -> Scene:
+    """Check every section and key of a parsed TOML document; fill defaults. ``reading``:
+    a stored run read for its records (a report), never to run: its retired keys are
+    dropped whatever their value, a retired value of a kept key reads as the default."""
     what = f"scene {path}" if path else "scene"
-    data = validate_table(_drop_retired(raw, what), SECTIONS, what)
+    data = validate_table(_drop_retired(raw, what, refuse=not reading), SECTIONS, what)
     try:
         for check in _CROSS_CHECKS:
             check(data)
@@ -800,7 +844,7 @@ def _read_scene_text(path: Path) -> str:
                          f"{exc.start})") from None
 
 
-def load_scene(path: str | Path, overrides: dict | None = None) -> Scene:
+def load_scene(path: str | Path, overrides: dict | None = None, reading: bool = False) -> Scene:
     """Read and validate a scene file; ``overrides`` = {"section.key": value}. A run
     folder's own ``scene.toml`` (beside its ``run.json``) is read as that run ran
     (:func:`as_stored`)."""
@@ -820,16 +864,17 @@ def load_scene(path: str | Path, overrides: dict | None = None) -> Scene:
         table = raw.setdefault(sec, {})
         if isinstance(table, dict):  # not a table: validate_table names it
             table[key] = value
-    return validate_scene(raw, text, str(path))
+    return validate_scene(raw, text, str(path), reading)
 
 
 def scene_from_text(text: str) -> Scene:
     return validate_scene(tomllib.loads(text), text)
 
 
-def stored_scene_from_text(text: str) -> Scene:
-    """A run's stored scene text (run.json, scene.toml, results.nc) as that run ran."""
-    return validate_scene(as_stored(tomllib.loads(text)), text)
+def stored_scene_from_text(text: str, reading: bool = False) -> Scene:
+    """A run's stored scene text (run.json, scene.toml, results.nc) as that run ran
+    (``reading``: :func:`validate_scene`)."""
+    return validate_scene(as_stored(tomllib.loads(text)), text, reading=reading)
 
 
 def as_stored(raw: dict) -> dict:
@@ -892,10 +937,14 @@ def reference_markdown() -> str:
     out += ["## Retired keys", "",
             "Measured and deleted. A scene may still give one at its old value (stored scenes "
             "of older runs do), which changes nothing and is ignored; any other value is "
-            "refused.", "", "| key | accepted value | why it was deleted | what is left |",
-            "|---|---|---|---|"]
-    out += [f"| `[{sec}].{key}` | `{_toml_value(r.value)}` | {_cell(r.why)} | {_cell(r.left)} |"
-            for (sec, key), r in RETIRED.items()]
+            "refused, with the date, the measurement and what is left.", "",
+            "| key | accepted value | deleted | why | what is left |", "|---|---|---|---|---|"]
+    out += [f"| `[{sec}].{key}` | `{_toml_value(r.value)}` | {r.date} | {_cell(r.why)} | "
+            f"{_cell(r.left)} |" for (sec, key), r in RETIRED.items()]
+    out += ["", "Retired values of kept keys (refused):", "",
+            "| key = value | deleted | why | what is left |", "|---|---|---|---|"]
+    out += [f"| `[{sec}].{key} = {_toml_value(v)}` | {r.date} | {_cell(r.why)} | "
+            f"{_cell(r.left)} |" for (sec, key, v), r in RETIRED_VALUES.items()]
     out.append("")
     return "\n".join(out)
 

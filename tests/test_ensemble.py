@@ -283,7 +283,7 @@ def test_a_finished_run_of_older_code_is_the_same_scene(tmp_path):
     (tmp_path / "le.toml").write_text(LE)
     sc = load_scene(tmp_path / "le.toml")
     text = sc.to_toml()
-    older = "\n".join(line for line in text.splitlines() if not line.startswith("trial_rate"))
+    older = "\n".join(line for line in text.splitlines() if not line.startswith("iterate_bound"))
     assert older != text
     run = tmp_path / "run"
     run.mkdir()
@@ -326,5 +326,5 @@ def test_only_names_a_run_of_the_chosen_tables(tmp_path):
     r = femx("ensemble", tmp_path / "le.toml", "--members", "4", "--variants", "--only",
              "secant", "--out", tmp_path / "ens", ok=False)
     assert r.returncode == 2, r.stdout + r.stderr
-    assert "--only: secant" in r.stderr and "secant-iterate" in r.stderr, r.stderr
+    assert "--only: secant" in r.stderr and "substeps-2" in r.stderr, r.stderr
     assert not (tmp_path / "ens" / "member-00").exists()

@@ -106,8 +106,8 @@ def test_the_newton_solver_gives_the_same_answers_with_lu_reuse():
     for k in ("splu", kind):
         mat = PressureDependentElastic(spec.n_elements * 8, initial_stress=-1e5 * np.eye(3))
         s = Solver(spec, mat, platen_bc(spec),
-                   SolverOptions(rtol_force=1e-9, rtol_disp=1e-9, criterion="force",
-                                 anderson=0, predictor="tangent", linear_solver=k),
+                   SolverOptions(rtol_force=1e-9, anderson=0, predictor="tangent",
+                                 linear_solver=k),
                    pressure=1e5)
         recs = list(s.run_loading([Increment(-0.005 * spec.height, 1e5)] * 4))
         runs[k] = ([r.iterations for r in recs], s.u.copy())

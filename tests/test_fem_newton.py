@@ -50,16 +50,6 @@ def test_updated_geometry_converges_and_tracks_small_strain():
     assert abs(res[True].axial_strain - 0.002) < 1e-15
 
 
-def test_authors_displacement_criterion():
-    spec = cube_mesh(elements=(2, 2, 2))
-    mat = LinearElastic(50e6, 0.3, spec.n_elements * 8, initial_stress=-P0 * np.eye(3))
-    s = _solver(spec, mat, criterion="disp", rtol_disp=1e-8)
-    rec = s.solve_step(Increment(-1e-4))[0]
-    print("disp residuals", rec.disp_residuals, "force residuals", rec.force_residuals)
-    assert rec.disp_residuals[-1] <= 1e-8 < rec.disp_residuals[-2]
-    assert rec.iterations >= 2 and rec.force_residuals[-1] < 1e-6
-
-
 def test_step_cutting_rescues_large_increment():
     spec = cube_mesh(elements=(2, 2, 3))
     big = Increment(-0.04 * spec.height, 1e5)

@@ -1,9 +1,11 @@
-"""The noise-aware Newton (issue 12) on analytic materials through the constitutive interface.
+"""A rough material map on analytic materials through the constitutive interface, and the
+per-point secant the warm start is measured against (coupled.fem.secant).
 
 A DEM RVE answers a rough map ∇Δu → σ (contact events) with an elastic tangent that is far
 too stiff along the loading path. ``NoisyStiff`` reproduces both on linear elasticity: a
 seeded, repeatable noise of the stress (the same ∇Δu gives the same answer, as a restored
-RVE does) and a tangent `stiff` times the true one.
+RVE does) and a tangent `stiff` times the true one. (The noise-aware acceptance and the
+secant Newton matrix were measured and retired: tests/test_scene.py checks the refusal.)
 """
 from __future__ import annotations
 
@@ -15,7 +17,7 @@ import pytest
 from coupled.constitutive import Material, Response
 from coupled.fem import (Increment, LinearElastic, NotConverged, Solver, SolverOptions,
                          cube_mesh, platen_bc)
-from coupled.fem.secant import SecantPairs, soften_along
+from coupled.fem.secant import soften_along
 
 P0 = 1e5
 
@@ -70,40 +72,6 @@ def test_plain_newton_stalls_on_the_noise():
         _load(s, spec)
 
 
-def test_noise_aware_newton_converges_within_the_band():
-    s, spec = _solver(noise_every=2, noise_k=2.0, secant=True)
-    recs = _load(s, spec)
-    assert len(recs) == 4 and all(r.fraction == 1 for r in recs)  # no cut step
-    assert s.noise_history and all(np.isfinite(v) and v > 0 for _, v in s.noise_history)
-    sigma = s.noise
-    assert sigma > s.opt.rtol_force / 10          # the noise really is at the tolerance
-    # the stagnation exit never commits a state outside rtol + k·σ̂ (nor above the cap)
-    o = s.opt
-    band = o.rtol_force + min(o.noise_k * max(v for _, v in s.noise_history),
-                              o.noise_cap * o.rtol_force)
-    assert all(r.force_residuals[-1] <= band for r in recs)
-    assert s.stagnation_exits >= 1
-
-
-def test_noise_estimate_is_repeatable_and_restores_the_converged_state():
-    """σ̂ is a seeded measurement; after it the committed state is the converged one."""
-    a, spec = _solver(noise_every=1)
-    b, _ = _solver(noise_every=1)
-    ra, rb = _load(a, spec, 2), _load(b, spec, 2)
-    assert a.noise_history == b.noise_history
-    assert [r.nominal_axial_stress for r in ra] == [r.nominal_axial_stress for r in rb]
-
-
-def test_a_restart_keeps_the_measured_noise():
-    """load_state(state()) gives back σ̂ (a resumed run's band is the uninterrupted one's)."""
-    a, spec = _solver(noise_every=1)
-    _load(a, spec, 2)
-    assert np.isfinite(a.noise)
-    b, _ = _solver(noise_every=1)
-    b.load_state(a.state())
-    assert b.noise == a.noise and b.noise_history == a.noise_history
-
-
 def test_secant_softening_is_positive_definite_and_meets_the_secant():
     rng = np.random.default_rng(3)
     n = 5
@@ -120,29 +88,3 @@ def test_secant_softening_is_positive_definite_and_meets_the_secant():
     np.testing.assert_allclose(got[1:], 0.3, rtol=1e-10)
     assert got[0] == pytest.approx(1.0)                           # softening: D untouched
     assert (np.linalg.eigvalsh(Dn.reshape(n, 9, 9)) > 0).all()
-
-
-def test_secant_pairs_drop_increments_within_noise():
-    pairs = SecantPairs(depth=2, min_rel=1e-2)
-    D = np.broadcast_to(np.eye(9).reshape(3, 3, 3, 3), (2, 3, 3, 3, 3)).copy()
-    H = np.zeros((2, 3, 3))
-    H[:, 2, 2] = -1e-3
-    pairs.add_trial(H, np.zeros((2, 3, 3)))
-    H2 = H.copy()
-    H2[0, 2, 2] -= 1e-4                                           # 10 % of |H|: kept
-    H2[1, 2, 2] -= 1e-7                                           # 0.01 %: noise, dropped
-    y = np.zeros((2, 3, 3))
-    y[:, 2, 2] = 0.3 * (H2 - H)[:, 2, 2]                          # 30 % of D along s
-    pairs.add_trial(H2, y)
-    Dn = pairs.matrix(D)
-    assert Dn[0, 2, 2, 2, 2] == pytest.approx(0.3)
-    assert Dn[1, 2, 2, 2, 2] == 1.0
-
-
-def test_secant_matrix_needs_fewer_rounds():
-    """Same noisy material, same noise rule: the secant Newton matrix takes fewer trials."""
-    totals = {}
-    for secant in (False, True):
-        s, spec = _solver(noise_every=2, secant=secant, secant_trials=2)
-        totals[secant] = sum(r.iterations for r in _load(s, spec))
-    assert totals[True] < 0.8 * totals[False], totals

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from coupled.fem.predictor import LEARNED_STRIKES
-from test_cheap_rounds import Softening, _load, _solver
+from test_fem_softening import Softening, _load, _solver
 
 
 class ExactResponse:

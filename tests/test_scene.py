@@ -165,21 +165,94 @@ def test_a_retired_key_at_its_old_value_is_dropped():
 
 
 @pytest.mark.parametrize("key,text", [("stall_cut", "true"), ("two_pass", "true"),
-                                      ("two_pass", "0")])
+                                      ("two_pass", "0"), ("secant", "true"),
+                                      ("noise_every", "1"), ("trial_rate", "0.3"),
+                                      ("criterion", '"disp"'), ("rtol_disp", "0.001"),
+                                      ("anderson_noise", "false"), ("rate_correction", "2")])
 def test_a_retired_key_at_another_value_is_refused_saying_it_was_deleted(tmp_path, key, text):
-    """In a scene file, a --set override and a stored scene's text alike: the message names
-    the key, says it was deleted, why (the measurement) and what is left."""
-    from coupled.scene import RETIRED
+    """In a scene file, a --set override and a stored scene's text alike: one line naming
+    the key, the date it was deleted, why (the measurement) and what is left."""
+    from coupled.scene import RETIRED, stored_scene_from_text
     r = RETIRED[("solver", key)]
     path = tmp_path / "s.toml"
     path.write_text(f"[solver]\n{key} = {text}\n")
     value = tomllib.loads(path.read_text())["solver"][key]
     for read in (lambda: load_scene(path), lambda: scene_from_text(path.read_text()),
+                 lambda: stored_scene_from_text(path.read_text()),
                  lambda: load_scene(DEFAULT_SCENE, {f"solver.{key}": value})):
-        with pytest.raises(SceneError, match=rf"\[solver\]\.{key} was deleted: ") as err:
+        with pytest.raises(SceneError, match=rf"\[solver\]\.{key} was deleted on "
+                                             rf"{r.date}: ") as err:
             read()
         assert r.why in str(err.value) and r.left in str(err.value)
-        assert f"got {text}" in str(err.value)
+        assert f"got {text}" in str(err.value) and "\n" not in str(err.value)
+
+
+# the one solver (2026-12-24): the measured variants that never became a default
+ONE_SOLVER_KEYS = {"rtol_disp": "0.01", "criterion": '"force"', "secant": "false",
+                   "secant_floor": "0.2", "secant_mode": '"committed"', "noise_every": "0",
+                   "noise_k": "2.0", "noise_cap": "1.0", "stagnation": "2",
+                   "anderson_noise": "true", "anderson_restart": "0.0", "trial_rate": "1.0",
+                   "rate_correction": "0"}
+
+
+def test_the_solver_keeps_twelve_keys():
+    assert [k.name for k in SECTIONS["solver"]] == [
+        "rtol_force", "max_iterations", "max_cuts", "substeps", "keep_cut", "predictor",
+        "perturbation", "perturbation_seed", "iterate_bound", "anderson", "tangent_floor",
+        "min_jacobian_ratio"]
+
+
+@pytest.mark.parametrize("key", ["secant", "noise_every", "trial_rate", "criterion"])
+def test_a_stored_scene_with_a_retired_key_at_its_old_value_reads_as_without_it(tmp_path, key):
+    """A run folder's scene.toml (beside its run.json) holding the key at the value that
+    was the behaviour reads, and is the same Scene as the text without it."""
+    import json
+    from coupled.scene import RETIRED, stored_scene_from_text
+    today = load_scene(DEFAULT_SCENE).to_toml()
+    stored = today.replace("[solver]\n", f"[solver]\n{key} = {ONE_SOLVER_KEYS[key]}\n")
+    assert stored != today
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "scene.toml").write_text(stored)
+    (run / "run.json").write_text(json.dumps({"scene": stored}))
+    got = load_scene(run / "scene.toml")
+    assert got.data == stored_scene_from_text(today).data and got.to_toml() == today
+    assert scene_from_text(stored).data == scene_from_text(today).data
+    assert f"{key} =" not in got.to_toml()
+    assert load_scene(DEFAULT_SCENE, {f"solver.{key}": RETIRED[("solver", key)].value}
+                      ).data == load_scene(DEFAULT_SCENE).data
+
+
+def test_a_stored_scene_of_before_the_one_solver_reads_as_todays():
+    """The [solver] of every run stored before 2026-12-24 (every retired key at its
+    default) reads as today's scene; a float key given as an integer reads too."""
+    text = "[solver]\n" + "".join(f"{k} = {v}\n" for k, v in ONE_SOLVER_KEYS.items())
+    assert validate_scene(tomllib.loads(text)).data == validate_scene({}).data
+    assert validate_scene({"solver": {"trial_rate": 1}}).data == validate_scene({}).data
+
+
+def test_the_secant_predictor_is_refused_saying_it_was_deleted():
+    from coupled.scene import RETIRED_VALUES
+    r = RETIRED_VALUES[("solver", "predictor", "secant")]
+    for read in (lambda: validate_scene({"solver": {"predictor": "secant"}}),
+                 lambda: load_scene(DEFAULT_SCENE, {"solver.predictor": "secant"})):
+        with pytest.raises(SceneError, match=r'\[solver\]\.predictor = "secant" was deleted '
+                                             r"on 2026-12-24: ") as err:
+            read()
+        assert r.why in str(err.value) and r.left in str(err.value)
+    assert validate_scene({"solver": {"predictor": "tangent"}}).solver.predictor == "tangent"
+
+
+def test_every_committed_archive_scene_reads():
+    """Every stored scene under studies/ensembles and studies/refinement (which hold the
+    retired keys at their defaults) reads."""
+    from coupled.scene import stored_scene_from_text
+    root = Path(__file__).parents[1] / "studies"
+    files = sorted([*root.glob("ensembles/**/scene.toml"), *root.glob("refinement/**/scene.toml")])
+    assert len(files) > 100
+    for f in files:
+        sc = stored_scene_from_text(f.read_text())
+        assert "secant" not in sc.to_toml(), f
 
 
 def test_a_stored_scene_with_retired_keys_reads_as_todays():
@@ -224,10 +297,12 @@ def test_a_stored_scene_without_a_key_whose_default_changed_reads_as_it_ran(tmp_
 
 
 def test_the_reference_lists_the_retired_keys():
-    from coupled.scene import RETIRED
+    from coupled.scene import RETIRED, RETIRED_VALUES
     md = reference_markdown()
     for (sec, key), r in RETIRED.items():
-        assert f"| `[{sec}].{key}` |" in md and f"| `{key}` |" not in md
+        assert f"| `[{sec}].{key}` |" in md and f"| `{key}` |" not in md and r.date in md
+    for (sec, key, value) in RETIRED_VALUES:
+        assert f'| `[{sec}].{key} = "{value}"` |' in md
 
 
 @pytest.mark.parametrize("name", ["default", "paper-cube_ctc", "run.2", "_x", "A" * 100])
@@ -240,7 +315,7 @@ def test_bounds_defaults_and_checks_come_from_the_table():
     assert bounds("rve", "pressure") == (0.0, None)      # positive: 0 itself is refused
     assert bounds("rve", "min_steps") == (1, 1_000_000)
     assert default("solver", "rtol_force") == 3e-2 and default("solver", "max_iterations") == 12
-    assert key_spec("solver", "criterion").choices == ("force", "disp", "both", "either")
+    assert key_spec("solver", "predictor").choices == ("extrapolate", "tangent")
     assert check_value("rve", "friction", 1) == 1.0 and isinstance(check_value("rve", "seed", 3), int)
     with pytest.raises(SceneError, match=r"^contact: rve\.friction must be <= 1\.5, got 1\.6$"):
         check_value("rve", "friction", 1.6, what="contact", label="rve.friction")

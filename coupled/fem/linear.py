@@ -21,7 +21,7 @@
 ``reuse`` (a :class:`Reuse`) holds what a later call may reuse; ``reuse.reset()`` drops it.
 What it holds decides the round-off of the answers, so a caller that needs the same numbers
 after a restart (kill/resume) resets it where a restart can begin: at every Newton attempt
-(``Solver._iterate``), so that the first solve of every attempt factors afresh. Without
+(``Solver._attempt``), so that the first solve of every attempt factors afresh. Without
 ``reuse`` the reusing kinds factor (or build the hierarchy) on every call.
 """
 from __future__ import annotations

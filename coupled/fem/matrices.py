@@ -1,7 +1,7 @@
 """The Newton matrix and its linear solve (mixed into :class:`~coupled.fem.newton.Solver`):
-eq. 9, softened by the secant (coupled.fem.secant) or replaced by a learned matrix where it
-is trusted (the warm start), floored by the isotropic part of the initial tangent; K δ = R
-by the linear solver of coupled.fem.linear."""
+eq. 9, replaced by a learned matrix where it is trusted (the warm start,
+coupled.fem.secant.NewtonMatrix), floored by the isotropic part of the initial tangent;
+K δ = R by the linear solver of coupled.fem.linear."""
 from __future__ import annotations
 
 import numpy as np
@@ -11,8 +11,8 @@ from .linear import LinearSolveFailed, solve_linear
 
 
 SOFTENED_RISE = 1.2
-"""A softened Newton matrix (learned, or the "iterate" secant) whose correction raised the
-residual by more than this factor is dropped for the rest of the attempt."""
+"""A learned Newton matrix whose correction raised the residual by more than this factor is
+dropped for the rest of the attempt."""
 
 
 def isotropic_part(tangent: np.ndarray) -> np.ndarray:
@@ -30,21 +30,15 @@ class NewtonMatrices:
 
     def _newton_tangent(self, tangent: np.ndarray, stress: np.ndarray | None = None,
                         H: np.ndarray | None = None, step: int | None = None) -> np.ndarray:
-        """The Newton matrix's tangent: secant-softened (if asked), replaced by a learned
-        matrix where one is given and trusted (at an iterate H with its trial stress), and
-        floored (if asked); the stress never sees it."""
+        """The Newton matrix's tangent: eq. 9, replaced by a learned matrix where one is
+        given and trusted (at an iterate H with its trial stress), and floored (if asked);
+        the stress never sees it."""
         self._softened = False
-        eq9 = tangent
-        if self.secant is not None and self._soften_ok:
-            tangent = self.secant.matrix(tangent, H)
-            self._softened = self.secant.mode == "iterate" and H is not None
         if self.newton_matrix is not None and H is not None and self._soften_ok:
-            # the model's input is the eq. 9 tangent it was trained on; the secant (if any)
-            # is the fall-back where it is not trusted
-            learned, trusted = self.newton_matrix.matrix(stress, eq9, H)
+            learned, trusted = self.newton_matrix.matrix(stress, tangent, H)
             tangent = np.where(trusted[:, None, None, None, None], learned, tangent)
             self._shaped = np.asarray(trusted, bool)
-            self._softened = bool(self._shaped.any()) or self._softened
+            self._softened = bool(self._shaped.any())
             n = int(self._shaped.sum())
             if self.matrix_history and self.matrix_history[-1][0] == step:
                 _, a, b = self.matrix_history[-1]

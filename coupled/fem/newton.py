@@ -6,18 +6,18 @@ evaluates the material at H = ∇Δu = ∂Δu/∂x_n (always measured on the sta
 geometry x_n, always from the committed state), integrates f_int = ∫ Bᵀσ dΩ and
 K = ∫ BᵀDB dΩ on the trial geometry x_n + Δu (material tangent only; no geometric
 stiffness), adds the follower confining pressure −p n on the current lateral faces (its
-load stiffness included by default) and solves K δ = R on the free DOFs, until the force
-residual ||R_free|| ≤ rtol_force · max(||reaction||, ||f_ext||) and/or the authors'
-||δ|| / ||Δu|| ≤ rtol_disp; then geometry, material state and strain are committed.
+load stiffness included by default) and solves K δ = R on the free DOFs (Anderson-mixed,
+optionally bounded), until the force residual ||R_free|| ≤ rtol_force · max(||reaction||,
+||f_ext||); then geometry, material state and strain are committed.
 An increment that fails (no convergence, an inverted element, a non-finite response, a
 singular tangent) is retried from the committed state at half the size, up to
 ``max_cuts`` times. ``updated_geometry=False``: the small-strain, fixed-geometry problem.
 
-The rest lives by job, its public names importable from here as before: ``loading``,
-``options``, ``predictor``, ``residual``, ``convergence`` (and the noise-aware rule),
-``matrices`` and ``secant`` (the Newton matrix, its linear solve), ``acceleration``
-(Anderson), ``records`` (records, checkpoints), ``stepping`` (the step loop and its cuts),
-``errors``.
+The parts of the solver, their public names importable from here as before: ``stepping``
+(the step loop and its cuts), ``predictor`` (the first iterate), ``residual``,
+``convergence`` (the force criterion), ``matrices`` (the Newton matrix, its linear solve;
+``secant``: the learned matrix's protocol), ``acceleration`` (Anderson), ``records``
+(records, checkpoints), ``loading``, ``options``, ``errors``.
 """
 from __future__ import annotations
 
@@ -41,14 +41,10 @@ from .matrices import SOFTENED_RISE, NewtonMatrices, isotropic_part
 from .mesh import Specimen
 from .options import SolverOptions
 from .predictor import Predictors
-from .records import Checkpointing, IterationInfo, Outcome, StepRecord, TrialState
+from .records import Checkpointing, IterationInfo, StepRecord, TrialState
 from .residual import Residuals
-from .secant import NewtonMatrix, SecantPairs
+from .secant import NewtonMatrix
 from .stepping import StepLoop
-
-# rate correction: a re-solve of a cheap iterate that misses by more than this many times
-# the cheap round's own residual misses by the rate's error, not by the noise of two solves
-RATE_GAP = 2.0
 
 __all__ = ["ElementInversion", "FEMError", "Increment", "IterationInfo", "LinearSolverError",
            "NonFiniteResponse", "NotConverged", "SOFTENED_RISE", "Solver", "SolverOptions",
@@ -87,27 +83,16 @@ class Solver(NewtonMatrices, Predictors, Residuals, Convergence, Checkpointing, 
         self.first_iterate_model = first_iterate_model
         self._first_pair = None     # the attempt's first iterate (H used, H non-ML, trusted)
         self._shaped = None         # points whose current iterate a learned matrix shaped
-        self._soften_ok = True     # softened matrices may shape this attempt's iterates
-        self._softened = False      # the last correction's matrix was softened (guarded)
+        self._soften_ok = True      # a learned matrix may shape this attempt's iterates
+        self._softened = False      # the last correction's matrix was learned (guarded)
         self.softened_dropped = 0   # attempts in which one made the residual rise (dropped)
         self.matrix_history: list[tuple[int, int, int]] = []   # (step, learned, fallback)
         self._step_trials = 0       # trials of the current (sub)step, failed attempts included
         self._step_xyz = None       # its Gauss point coordinates at the start
-        self.secant = (SecantPairs(depth=self.opt.secant_trials, floor=self.opt.secant_floor,
-                                   min_rel=self.opt.secant_min_rel, mode=self.opt.secant_mode)
-                       if self.opt.secant else None)
-        self.noise = float("nan")   # σ̂: the pooled measured residual noise (relative)
-        self.noise_history: list[tuple[int, float]] = []   # (step, σ̂)
-        self.stagnation_exits = 0   # steps committed by the noise-aware stagnation rule
         self.bounded_corrections = 0   # Newton corrections iterate_bound scaled back
-        # the committed (s, y) pairs: the secant Newton matrix's, or the secant predictor's
-        self._pairs = self.secant
-        if self._pairs is None and self.opt.predictor == "secant":
-            self._pairs = SecantPairs(floor=self.opt.secant_floor, min_rel=self.opt.secant_min_rel)
-        # the cost since the last commit (StepRecord): DEM steps, trials of failed attempts,
-        # cheap trials, the residuals of the full-rate re-solves; the trials of this attempt
-        self._step_dem_steps = self._failed_rounds = self._cheap_rounds = 0
-        self._attempt_rounds, self._confirm_residuals = 0, []
+        # the cost since the last commit (StepRecord): DEM steps, trials of failed attempts;
+        # the trials of this attempt
+        self._step_dem_steps = self._failed_rounds = self._attempt_rounds = 0
         self._straight = getattr(model, "straight_dem_steps", None)
         self.n_qp = self.rule.n_qp
         self.n_gauss = specimen.n_elements * self.n_qp
@@ -166,33 +151,11 @@ class Solver(NewtonMatrices, Predictors, Residuals, Convergence, Checkpointing, 
 
     def _attempt(self, dw: float, p_end: float, step: int, substep: int,
                  frac: float) -> TrialState:
-        """Newton iterations for one (sub)increment from the committed state; no commit.
-        Every iterate is the material's own response (a learned Newton matrix shapes the
-        iterates, never answers for the material)."""
+        """One Newton attempt for one (sub)increment from the committed state, no commit:
+        the trial that converged, or NotConverged (a FEMError: the step loop cuts). Every
+        iterate is the material's own response (a learned Newton matrix shapes the iterates,
+        never answers for the material)."""
         self._attempt_rounds = 0
-        out = self._iterate(dw, p_end, step, substep, frac)
-        if out.trial is None:
-            raise NotConverged(out.force_hist, out.reason)
-        return out.trial
-
-    def _trial(self, H: np.ndarray, cheap: bool):
-        """The material's response at H: a straight trial, or a cheap round (at trial_rate:
-        ``Material.cheap_trial``; a material without one answers ``trial``)."""
-        if cheap:
-            self._cheap_rounds += 1
-            fn = getattr(self.model, "cheap_trial", None)
-            if fn is not None:
-                return fn(H, self.opt.trial_rate)
-        return self.model.trial(H)
-
-    def _iterate(self, dw: float, p_end: float, step: int, substep: int,
-                 frac: float) -> Outcome:
-        """One Newton attempt: the trial that converged, or None with the reason. With
-        ``trial_rate`` < 1 the rounds are cheap until one converges or their tail stalls;
-        that (best) iterate is then solved straight at the full rate, which commits if it
-        converges, else Newton goes on with
-        straight full-rate rounds — or, with ``rate_correction``, with cheap rounds again,
-        their stress offset by the rate's error measured at that iterate."""
         o, asm, t0 = self.opt, self.asm, time.perf_counter()
         self._linear.reset()
         upd = o.updated_geometry
@@ -207,68 +170,30 @@ class Solver(NewtonMatrices, Predictors, Residuals, Convergence, Checkpointing, 
         rd = 1.0
         fh, dh = [], []
         xs, fs = [], []  # Anderson history: iterates and their Newton steps (free DOFs)
-        H = None
-        best, stall = np.inf, 0   # the stagnation rule's progress count
-        best_trial = None
         self._shaped, self._soften_ok, self._softened = None, True, False
-        back = None               # (iterate, residual, tangent, x) before a softened correction
-        corrections = []          # relative size max|ΔH| / max|H| of each Newton correction
-        if self.secant is not None:
-            self.secant.reset_trials()
-        cheap = o.trial_rate < 1.0   # the cheap phase of the attempt
-        confirm = False           # this round re-solves a cheap iterate straight, full rate
-        # rate correction: the cheap rounds' stress offset (σ_full − σ_cheap at the last
-        # re-solved iterate), the cheap stress of the iterate being re-solved, passes left
-        offset, cheap_stress, best_cheap, corrections_left = None, None, None, o.rate_correction
-        cheap_rf = np.inf
+        back = None               # (iterate, residual, tangent, x) before a learned correction
         bound = None              # iterate_bound's trust radius in max|∇Δu| (set at round 1)
-        k = 0
-        while True:
-            k += 1
-            if k > o.max_iter and not confirm:   # (a re-solve may be one round beyond)
-                break
+        for k in range(1, o.max_iter + 1):
             U = du.reshape(-1, 3)
             x_t = x_n + U if upd else x_n
-            H_prev, H = H, asm.gradient(self.geom, U)
-            if H_prev is not None and not confirm:
-                corrections.append(float(np.abs(H - H_prev).max())
-                                   / max(float(np.abs(H).max()), 1e-300))
+            H = asm.gradient(self.geom, U)
             self._check_geometry(x_t, H)
-            resp = self._trial(H, cheap)
+            resp = self.model.trial(H)
             if self._shaped is not None:
                 resp = replace(resp, used_predictor=self._shaped)
             self.trials_total += 1
-            res = self._evaluate(H, resp, x_t, p_end, step, fh, dh, rd,
-                                 offset=offset if cheap else None)
-            if confirm:
-                self._confirm_residuals.append(res.rf)
-            info = IterationInfo(step, substep, frac, k, res.rf, rd, time.perf_counter() - t0,
-                                 o.trial_rate if cheap else 1.0)
+            res = self._evaluate(H, resp, x_t, p_end, step, fh, dh, rd)
+            info = IterationInfo(step, substep, frac, k, res.rf, rd, time.perf_counter() - t0)
             if self.progress is not None:
                 self.progress(info)
             self.observers.on_iteration(info)
-            trial = TrialState(U.copy(), H, res.geom, x_t, res.reaction, self.top_uz + dw,
-                               p_end, fh, dh)
-            was_confirm, confirm = confirm, False
-            if self._converged(res.rf, rd, res.r_abs):
-                if not cheap:
-                    return Outcome(trial, H, fh, ref=res.ref)
-                # a cheap round converged: this iterate straight
-                confirm, cheap_stress, cheap_rf = True, resp.stress, res.rf
-            elif was_confirm and corrections_left and RATE_GAP * cheap_rf < res.rf \
-                    <= o.divergence:
-                # the re-solve missed by more than the noise between two solves: back to
-                # cheap rounds, their stress corrected by the rate's error at this iterate
-                # (from here Newton's step is the same: the corrected cheap residual at H
-                # equals the full-rate one). A miss within the gap is noise: straight rounds
-                corrections_left -= 1
-                offset = resp.stress - cheap_stress
-                cheap, back, best, stall, best_trial = True, None, np.inf, 0, None
-                xs.clear(), fs.clear(), corrections.clear()
-            elif back is not None and res.rf > SOFTENED_RISE * back[1].rf:
-                # a softened (learned or secant) matrix that made the residual rise is not
-                # used again in this attempt: the iterate before it is corrected with eq. 9
-                # (a wrong model costs a round, never convergence)
+            if self._converged(res):
+                return TrialState(U.copy(), H, res.geom, x_t, res.reaction, self.top_uz + dw,
+                                  p_end, fh, dh)
+            if back is not None and res.rf > SOFTENED_RISE * back[1].rf:
+                # a learned matrix that made the residual rise is not used again in this
+                # attempt: the iterate before it is corrected with eq. 9 (a wrong model
+                # costs a round, never convergence)
                 self._soften_ok, self._shaped, self._softened = False, None, False
                 self.softened_dropped += 1
                 du, (res, tangent_b, x_b) = back[0], back[1:]
@@ -278,43 +203,16 @@ class Solver(NewtonMatrices, Predictors, Residuals, Convergence, Checkpointing, 
                 du[asm.free_dofs] += self._solve(K, res.R[asm.free_dofs])
                 back = None
                 continue
-            elif not np.isfinite(res.rf) or res.rf > o.divergence:
-                return Outcome(None, H, fh, "diverged")
-            else:
-                # noise-aware stagnation: no progress beyond σ̂ for a while, within the band
-                progress = self.noise if np.isfinite(self.noise) else 0.1 * o.rtol_force
-                stall = stall + 1 if best - res.rf < progress else 0
-                if res.rf < best:
-                    best, best_trial, best_cheap = res.rf, trial, resp.stress
-                if cheap and stall >= o.stagnation:
-                    # the cheap tail stalled: its best iterate straight
-                    du, confirm = best_trial.du.reshape(-1).copy(), True
-                    cheap_stress, cheap_rf = best_cheap, best
-            if confirm:           # the straight phase: a tail of its own
-                cheap, back, best, stall, best_trial = False, None, np.inf, 0, None
-                xs.clear(), fs.clear(), corrections.clear()
-                if self.secant is not None:
-                    self.secant.reset_trials()
-                continue
-            if not cheap:
-                out = self._stalled(k, stall, best, best_trial, trial, res, corrections, step,
-                                    p_end, fh, dh)
-                if out is not None:
-                    return out
+            if self._diverged(res):
+                raise NotConverged(fh, "diverged")
             if k >= o.max_iter:
                 break
-            if self.secant is not None:
-                self.secant.add_trial(H, resp.stress)
             K, _ = asm.stiffness(res.geom, self._newton_tangent(resp.tangent, resp.stress, H, step),
                                  x_t if (upd and o.pressure_stiffness) else None, p_end)
             back = (du.copy(), res, resp.tangent, x_t) if self._softened else None
             delta = self._solve(K, res.R[asm.free_dofs])
             if o.anderson > 0:
-                if o.anderson_restart and len(fh) > 1 and fh[-1] > o.anderson_restart * fh[-2]:
-                    xs.clear(), fs.clear()    # the mixing made it worse: restart the history
-                eta = (self.noise / res.rf if o.anderson_noise and np.isfinite(self.noise)
-                       and res.rf > 0 else 0.0)
-                delta = _anderson(xs, fs, du[asm.free_dofs], delta, o.anderson, noise=eta)
+                delta = _anderson(xs, fs, du[asm.free_dofs], delta, o.anderson)
             if o.iterate_bound:
                 if bound is None:   # the step's own size: its first iterate, or the platen's
                     bound = o.iterate_bound * max(float(np.abs(H).max()),
@@ -323,7 +221,7 @@ class Solver(NewtonMatrices, Predictors, Residuals, Convergence, Checkpointing, 
             du[asm.free_dofs] += delta
             nu = np.linalg.norm(du)
             rd = float(np.linalg.norm(delta) / nu) if nu > 0 else 0.0
-        return Outcome(None, H, fh, "maximum iterations reached", ref=res.ref)
+        raise NotConverged(fh, "maximum iterations reached")
 
     def _bounded(self, H: np.ndarray, delta: np.ndarray, bound: float):
         """The correction ``delta`` (free DOFs) scaled so that no component of the next
@@ -355,10 +253,7 @@ class Solver(NewtonMatrices, Predictors, Residuals, Convergence, Checkpointing, 
         self._step_dem_steps += sum(int(r.dem_steps) for r in resp.solves.values())
 
     def _commit(self, tr: TrialState, step, substep, frac, cuts, t0) -> StepRecord:
-        stress_before = self.model.stress
         self.model.commit()
-        if self._pairs is not None:
-            self._pairs.commit(tr.H, stress_before, self.model.stress)
         self.observers.on_commit(CommitEvent(len(self.records),
                                              getattr(self.model, "diagnostics", {})))
         self._step_trials, self._step_xyz = 0, None
@@ -380,10 +275,8 @@ class Solver(NewtonMatrices, Predictors, Residuals, Convergence, Checkpointing, 
                          time.perf_counter() - t0, self.trials_total,
                          dem_steps=self._step_dem_steps,
                          straight_dem_steps=int(self._straight(tr.H)) if self._straight else 0,
-                         failed_rounds=self._failed_rounds, cheap_rounds=self._cheap_rounds,
-                         confirm_residuals=self._confirm_residuals,
+                         failed_rounds=self._failed_rounds,
                          **self._first_iterate_record(tr.H))
-        self._step_dem_steps = self._failed_rounds = self._cheap_rounds = 0
-        self._confirm_residuals = []
+        self._step_dem_steps = self._failed_rounds = 0
         self.records.append(rec)
         return rec

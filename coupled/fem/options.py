@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 from .linear import KINDS as LINEAR_KINDS
 
-PREDICTORS = ("extrapolate", "tangent", "secant")
+PREDICTORS = ("extrapolate", "tangent")
 
 @dataclass
 class SolverOptions:
@@ -14,10 +14,8 @@ class SolverOptions:
     keys) are the scene's: coupled/scene.py reads them from here, so there is one source
     (they suit a noisy DEM material; analytic verification passes its own)."""
 
-    rtol_force: float = 3e-2      # ||R_free|| / max(||reaction||, ||f_ext||)
+    rtol_force: float = 3e-2      # ||R_free|| / max(||reaction||, ||f_ext||): the criterion
     atol_force: float = 0.0       # N, absolute alternative
-    rtol_disp: float = 1e-2       # ||δ|| / ||Δu|| (the authors' criterion)
-    criterion: str = "force"      # force | disp | both | either
     max_iter: int = 12
     max_cuts: int = 4
     # equal committed sub-steps a load step is applied in (cuts halve a sub-step further): a
@@ -55,10 +53,7 @@ class SolverOptions:
     # first iterate of a step: "tangent" solves K_n δ = R_n with the committed tangent;
     # "extrapolate" scales the previous step's converged Δu to this step's platen increment
     # (monotonic loading: the pattern of the last step is a far better guess than the
-    # elastic tangent of a yielding material), falling back to "tangent" at the first step;
-    # "secant" solves K_n δ = R_n with every point's committed tangent softened along its
-    # last committed increment by its secant (coupled.fem.secant.SecantPairs.along_committed:
-    # a cheap material model of the step), falling back to "extrapolate" at the first step
+    # elastic tangent of a yielding material), falling back to "tangent" at the first step
     predictor: str = "extrapolate"
     # an ensemble member's perturbation (studies/ensemble.py): every free DOF of a step's
     # first iterate scaled by 1 + perturbation·ξ, ξ standard normal seeded by
@@ -71,55 +66,6 @@ class SolverOptions:
     # states are unchanged). An RVE that loses its contacts (extension at low mean stress)
     # has a near-zero eq. 9 tangent: without a floor K turns singular and the step fails
     tangent_floor: float = 0.0
-    # secant Newton matrix (coupled.fem.secant): soften every point's tangent along its last
-    # committed increment and the step's trial pairs, never below secant_floor of eq. 9
-    secant: bool = False
-    secant_floor: float = 0.2
-    secant_min_rel: float = 1e-2   # pairs with |s| below this of max|∇Δu| are noise
-    # trial pairs of the current step also soften the matrix (0: only the committed pair;
-    # measured on 300-particle RVEs: trial pairs, whose Δσ is mostly DEM noise, cost rounds)
-    secant_trials: int = 0
-    # "committed": soften along the last committed increment (pairs below secant_floor left
-    # as eq. 9); "iterate": along the current iterate's increment with the committed pair's
-    # secant ratio, clipped to [secant_floor, 1] (coupled.fem.secant.soften_iterate)
-    secant_mode: str = "committed"
-    # noise-aware convergence. A tail is stalled after `stagnation` iterations that improved
-    # the best rf by less than σ̂ (0.1·rtol_force until σ̂ is known). At a stalled tail within
-    # the cap and above the band of the σ̂ known (or none yet), σ̂ — the residual noise of
-    # the material map at the size of the tail's Newton corrections, which grows as the
-    # packing yields — is measured (at most once every noise_every steps): the tail's
-    # increment ± δ in seeded random directions at every point, δ = the median relative
-    # size of the tail's last corrections (within [1, 10]·noise_rel: beyond that the second
-    # difference is the map's curvature, not its noise) times max|∇Δu|; the part of the
-    # residual no tangent predicts. A stalled tail with rf <= rtol_force + noise_k·σ̂ is
-    # accepted, and a step is cut only above that band. noise_cap bounds the band at
-    # (1 + noise_cap)·rtol_force whatever σ̂ says: σ̂ grows with the corrections, and an
-    # unbounded band would let loose states make the next steps' corrections, and σ̂, larger
-    noise_every: int = 0
-    noise_rel: float = 1e-2
-    noise_k: float = 2.0
-    noise_cap: float = 1.0
-    stagnation: int = 2            # measured: 1, 2, 3 -> 1152, 1072, 1248 rounds (docs/results.md)
-    noise_seed: int = 1
-    # Anderson against the noise: drop ΔF columns within σ̂ and Tikhonov-regularize with σ̂²
-    # (anderson_noise), and restart the history when rf rises by more than this factor
-    # (anderson_restart; 0: never)
-    anderson_noise: bool = True
-    anderson_restart: float = 0.0
-    # cheap rounds (issue 22): Newton's rounds run the material at trial_rate of its rate
-    # (Material.cheap_trial: an RVE at trial_rate × rve.steps_per_strain DEM steps per unit
-    # strain, from the same start-of-step state); when a cheap round converges, or the
-    # cheap tail stalls (the stagnation rule), its (best) iterate is solved once more
-    # straight at the full rate and commits if it converges there; else Newton goes on
-    # with straight full-rate rounds from it. What commits is always a straight full-rate
-    # trial. 1: off (every round at the full rate)
-    trial_rate: float = 1.0
-    # rate correction (defect correction between the two rates): when the full-rate
-    # re-solve of a cheap iterate H* does not converge, Newton goes back to cheap rounds
-    # with every point's cheap stress offset by σ_full(H*) − σ_cheap(H*), the rate's own
-    # error measured where it matters, instead of going on at the full rate; at most this
-    # many times an attempt (0: off). Needs trial_rate < 1
-    rate_correction: int = 0
     # bounded Newton iterates (a trust region on the iterate's size, as SNES's newtontr): a
     # correction that would take any Gauss point's |∇Δu| component beyond iterate_bound ×
     # the step's own size (the larger of the attempt's first iterate's max|∇Δu| and the
@@ -129,17 +75,13 @@ class SolverOptions:
     # its increment: one wild iterate of 50x the step asked one RVE for 50x a straight
     # solve's DEM work (docs/convergence.md). 0: unbounded
     iterate_bound: float = 0.0
-    # (two_pass and stall_cut were measured and deleted: coupled.scene.RETIRED says why)
+    # (the displacement criterion, the secant Newton matrix and predictor, the noise-aware
+    # convergence, cheap rounds, two_pass and stall_cut were measured and deleted:
+    # coupled.scene.RETIRED says why)
 
     def __post_init__(self):
-        if self.criterion not in ("force", "disp", "both", "either"):
-            raise ValueError("criterion must be force|disp|both|either")
         if self.predictor not in PREDICTORS:
             raise ValueError(f"predictor must be {'|'.join(PREDICTORS)}")
-        if not 0.0 < self.trial_rate <= 1.0:
-            raise ValueError(f"trial_rate must be in (0, 1], got {self.trial_rate!r}")
-        if self.rate_correction < 0:
-            raise ValueError(f"rate_correction must be >= 0, got {self.rate_correction!r}")
         if self.linear_solver not in ("auto", *LINEAR_KINDS):
             raise ValueError(f"linear_solver must be auto|{'|'.join(LINEAR_KINDS)}")
         if self.iterate_bound and self.iterate_bound < 1.0:

@@ -4,11 +4,7 @@
 
 * ``tangent``: K_n δ = R_n with the committed tangent (the Newton matrix's, as the authors);
 * ``extrapolate``: the last committed increment scaled to this step's platen increment
-  ("tangent" at the first step);
-* ``secant``: K_n δ = R_n with every point's committed eq. 9 tangent softened along its last
-  committed increment by that increment's secant (coupled.fem.secant.SecantPairs.
-  along_committed), the step solved once with a cheap material model built from what the
-  material did last ("extrapolate" at the first step).
+  ("tangent" at the first step).
 
 A learned first iterate (``first_iterate_model``, the warm start of issue 23: a model of
 kind "response" from ``femxdem train --kind response``) replaces the non-ML one: the step is
@@ -54,12 +50,7 @@ class Predictors:
         free = asm.free_dofs
         du = prescribed.copy()
         last, kind = self._last_increment, o.predictor
-        if kind == "secant" and self._pairs.committed is not None:
-            D = self._pairs.along_committed(self.model.tangent)
-            K, lift = asm.stiffness(self.geom, D if self._floor is None else D + self._floor,
-                                    x_load, p_end, prescribed)
-            du[free] = self._solve(K, R[free] - lift)
-        elif kind != "tangent" and last is not None and last[1] != 0 and dw != 0:
+        if kind != "tangent" and last is not None and last[1] != 0 and dw != 0:
             du[free] = last[0][free] * (dw / last[1])
         else:
             K, lift = asm.stiffness(self.geom, self._newton_tangent(self.model.tangent), x_load,

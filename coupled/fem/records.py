@@ -5,7 +5,7 @@ checkpoints (:class:`Checkpointing`, mixed into :class:`~coupled.fem.newton.Solv
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 
@@ -23,7 +23,6 @@ class IterationInfo:
     force_residual: float
     disp_residual: float
     seconds: float
-    rate: float = 1.0               # the material's rate in this round (< 1: a cheap round)
 
 
 @dataclass
@@ -36,7 +35,7 @@ class StepRecord:
     cuts: int                       # halvings so far in this step
     iterations: int                 # material evaluations (trials) of the converged attempt
     force_residuals: list[float]
-    disp_residuals: list[float]
+    disp_residuals: list[float]     # ||δ|| / ||Δu|| per iteration (recorded; not a criterion)
     reaction_top: np.ndarray        # (3,) force of the platen on the specimen, N, code sign
     axial_force: float              # −reaction_top[2], N
     top_area: float                 # current top area, m²
@@ -54,9 +53,6 @@ class StepRecord:
     dem_steps: int = 0
     straight_dem_steps: int = 0
     failed_rounds: int = 0          # trials in attempts thrown away before a cut
-    cheap_rounds: int = 0           # trials at solver.trial_rate (< 1)
-    # relative force residuals of the full-rate re-solves of cheap iterates
-    confirm_residuals: list = field(default_factory=list)
     # the committed attempt's first iterate: its distance |H_0 − H*| / |H*| to the committed
     # increment; with a learned first iterate also the non-ML one's (which it replaced) and
     # the share of points where the model was trusted (None otherwise)
@@ -92,18 +88,6 @@ class Residual:
     reaction: np.ndarray    # f_int − f_ext
 
 
-@dataclass
-class Outcome:
-    """How an attempt ended."""
-
-    trial: TrialState | None    # the converged trial, or None
-    H: np.ndarray | None    # the last increment evaluated
-    force_hist: list
-    reason: str = ""        # why it failed, or "stagnation" for a noise-band exit
-    ref: float = 0.0        # the force scale of the last trial's residual
-
-
-
 def record_dict(r: StepRecord) -> dict:
     d = asdict(r)
     d["reaction_top"] = np.asarray(d["reaction_top"]).tolist()
@@ -132,9 +116,7 @@ class Checkpointing:
                     last_du=last[0] if last else np.zeros(0), last_dw=last[1] if last else 0.0,
                     tangent_floor=self._floor if self._floor is not None else np.zeros(0),
                     records=json.dumps([record_dict(r) for r in self.records]),
-                    noise_history=np.array(self.noise_history, float).reshape(-1, 2),
-                    matrix_history=np.array(self.matrix_history, np.int64).reshape(-1, 3),
-                    **(self._pairs.state() if self._pairs is not None else {}))
+                    matrix_history=np.array(self.matrix_history, np.int64).reshape(-1, 3))
 
     def load_state(self, st: dict) -> None:
         """Continue from :meth:`state` (arrays as ``np.load`` gives them back)."""
@@ -150,13 +132,12 @@ class Checkpointing:
             self._floor = st["tangent_floor"].copy()   # from the run's initial tangent
         if st["last_du"].size:
             self._last_increment = (st["last_du"].copy(), float(st["last_dw"]))
-        self.records = [StepRecord(**{**d, "reaction_top": np.array(d["reaction_top"])})
+        # a checkpoint of older code also has the retired cheap rounds' fields (always 0
+        # and [] at the defaults its run could be resumed with): dropped
+        known = {f.name for f in fields(StepRecord)}
+        self.records = [StepRecord(**{**{k: v for k, v in d.items() if k in known},
+                                      "reaction_top": np.array(d["reaction_top"])})
                         for d in json.loads(str(st["records"]))]
-        if "noise_history" in st and len(st["noise_history"]):
-            self.noise_history = [(int(a), float(b)) for a, b in st["noise_history"]]
-            self.noise = self._pooled_noise()
         if "matrix_history" in st and len(st["matrix_history"]):
             self.matrix_history = [tuple(int(v) for v in row) for row in st["matrix_history"]]
-        if self._pairs is not None:
-            self._pairs.load_state(st)
 

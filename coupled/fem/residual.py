@@ -30,12 +30,9 @@ class Residuals:
     def _external(self, x, p) -> np.ndarray:
         return self.asm.pressure_force(x, p) + self.f_body
 
-    def _evaluate(self, H, resp, x_t, p_end, step, force_hist, disp_hist, rd, ref=None,
-                  offset=None):
-        """Residual of a trial response on its geometry; records the iteration. ``ref``: the
-        force scale of the relative residual (default: this response's reaction or f_ext).
-        ``offset``: added to the response's stress in the residual only (the rate
-        correction of a cheap round; the response is recorded as the material gave it)."""
+    def _evaluate(self, H, resp, x_t, p_end, step, force_hist, disp_hist, rd) -> Residual:
+        """Residual of a trial response on its geometry, relative to the larger of its
+        reaction and f_ext; records the iteration."""
         asm, upd = self.asm, self.opt.updated_geometry
         self._observe_trial(step, H, resp)
         bad = ~(np.isfinite(resp.stress).all(axis=(1, 2))
@@ -44,13 +41,11 @@ class Residuals:
             raise NonFiniteResponse(np.flatnonzero(bad), n_qp=self.n_qp)
         geom_t = volume_geometry(x_t[self.spec.conn], self.rule) if upd else self.geom
         f_ext = self._external(x_t, p_end)
-        f_int = asm.internal_force(geom_t, resp.stress if offset is None
-                                   else resp.stress + offset)
+        f_int = asm.internal_force(geom_t, resp.stress)
         R = f_ext - f_int
         r_abs = float(np.linalg.norm(R[asm.free_dofs]))
-        if ref is None:
-            ref = max(float(np.linalg.norm(R[self.bc.dirichlet_dofs])),
-                      float(np.linalg.norm(f_ext)))
+        ref = max(float(np.linalg.norm(R[self.bc.dirichlet_dofs])),
+                  float(np.linalg.norm(f_ext)))
         rf = r_abs / ref if ref > 0 else (0.0 if r_abs == 0 else np.inf)
         force_hist.append(rf)
         disp_hist.append(rd)
