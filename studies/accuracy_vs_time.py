@@ -91,7 +91,7 @@ def measure(folder: Path, ens: E.Ensemble, particles_ref: int) -> dict:
     q = E.read_quantities(folder)
     v = E.judge(folder, ens, q)
     cost = E.run_cost(folder, q)
-    sc = load_scene(folder / "scene.toml")
+    sc = load_scene(folder / "scene.toml", reading=True)   # a run of a retired key too
     members_ps = ens.cost_summary()["dem_steps"]["median"] * particles_ref
     dem_s = np.median([c["worker_seconds"] for c in ens.costs.values()])
     return dict(passed=v.passed, worst=E.BY_NAME[v.worst].label, distance=v.distance,

@@ -1,11 +1,10 @@
-"""Benchmark of the reference scheme's Newton levers (issue 22): today's restore solver, each
-cheap-rounds lever alone, their combination and the authors' serialized transport, side by side
-on one scene, judged against the perturbed ensemble of the reference (studies/ensemble.py,
-docs/ensemble.md).
+"""Benchmark of the reference scheme (issue 22): today's restore solver, the authors'
+serialized transport and a learned first iterate, side by side on one scene, judged against
+the perturbed ensemble of the reference (studies/ensemble.py, docs/ensemble.md).
 
     .venv/bin/python studies/bench_coupled.py [--scene studies/scenes/bench.toml] [--steps 10]
         [--out runs/bench_coupled] [--members 4] [--repeats 1] [--ensemble DIR]
-        [--only 2 cheap-rounds-rate-correction]
+        [--only 9 serialized-authors-today-s-solver]
 
 First the ensemble of the scene's first ``--steps`` load steps in OUT/ensemble: ``--members``
 runs of today's restore solver, member k ≥ 1 with every step's first Newton iterate perturbed
@@ -17,33 +16,26 @@ compare --ensemble OUT/ensemble`` reads it). ``--ensemble DIR`` uses one made be
 so a cost is a median with its spread), every setting it depends on given explicitly:
 
   1. restore, today's solver: eq. 9 tangent, Anderson 4, extrapolated first iterate;
-  2. cheap trial rounds: Newton's rounds at 0.3 of the DEM rate, the converged (or stalled)
-     iterate solved straight at the scene's rate, which commits if it converges;
-  3. 2 + the rate correction: a missed straight re-solve sends Newton back to cheap rounds
-     with every point's stress offset by the rate's error measured there (at most twice);
-  6. the secant first iterate (a cheap material model's equilibrium of the step);
-  8. the secant Newton matrix along the iterate + the noise-aware acceptance (issue 12's
-     solver; the only variant of those re-judged by the ensemble that passed cheaper);
   9. the serialized transport of the authors (restore, today's solver);
 
 and with ``--model MODEL`` (``femxdem train --kind response``, trained on other seeds' data:
 issue 23) the learned first iterate:
 
- 10. 1 with each step's first iterate from the model (coupled.fem.predictor);
- 11. 8 with the same.
+ 10. 1 with each step's first iterate from the model (coupled.fem.predictor).
 
-A variant's number never changes (docs/results.md cites them): 4 (two-pass), 5 (stall cut)
-and 7 (rate correction + stall cut) were measured and deleted with their solver keys
-(coupled.scene.RETIRED). ``--only`` takes numbers or the variants' names as folder slugs
-(``cheap-rounds-rate-correction``; the learned ones without the model's hash).
+A variant's number never changes (docs/results.md cites them): 2 (cheap trial rounds), 3
+(+ the rate correction), 4 (two-pass), 5 (stall cut), 6 (the secant first iterate), 7 (rate
+correction + stall cut), 8 (the secant Newton matrix along the iterate + the noise-aware
+acceptance) and 11 (10 + 8's solver) were measured and deleted with their solver keys
+(coupled.scene.RETIRED, RETIRED_VALUES). ``--only`` takes numbers or the variants' names as
+folder slugs (the learned one without the model's hash).
 
 Printed per variant (medians over the repeats, their range in brackets): the verdicts
 (``studies.ensemble.judge``: PASS count, the worst quantity and its largest distance in units
 of its tolerance; variant 1's runs are members, judged leave-one-out below the table), Newton
-rounds per load step (every RVE round, cheap and failed ones included), full-solve
+rounds per load step (every RVE round, failed ones included), full-solve
 equivalents (DEM steps over those of the committed straight solves), DEM steps and their
-ratio to variant 1's median, cut steps, the share of rounds in failed attempts, the share of
-straight re-solves of cheap iterates within rtol_force at once and their median residual, the
+ratio to variant 1's median, cut steps, the share of rounds in failed attempts, the
 median distance of the first iterate to the committed increment (with a learned one, the
 non-ML one's beside it and the step after which the model was off), wall per load step. Runs
 that exist (summary.json) are kept: the study resumes.
@@ -58,40 +50,41 @@ from pathlib import Path
 
 import numpy as np
 
-from coupled.scene import RETIRED, load_scene
+from coupled.scene import RETIRED, RETIRED_VALUES, load_scene
 from studies.cli import parse_overrides, first_steps, packing_provider
 from studies.ensemble import (BY_NAME, Ensemble, cost_lines, divergence_line, judge,
                               leave_one_out, median_range, member_name, member_overrides,
                               ratio_text, run_cost, run_members, run_one,
                               tolerance_table, verdict_table)
 
-TODAY = {"rve.update": "restore", "parallel.transport": "resident", "solver.secant": False,
-         "solver.noise_every": 0, "solver.anderson": 4, "solver.predictor": "extrapolate",
-         "solver.trial_rate": 1.0, "solver.rate_correction": 0}
-# the earlier solver issue's Newton-matrix and convergence variants (bench_surrogate's 2)
-NOISE_AWARE = {"solver.noise_every": 1, "solver.stagnation": 2, "solver.noise_k": 2.0,
-               "solver.noise_cap": 1.0, "solver.anderson_noise": True}
-SECANT = {"solver.secant": True, "solver.secant_mode": "iterate", "solver.secant_floor": 0.05}
-CHEAP = {"solver.trial_rate": 0.3}
-RATE_CORRECTION = {**CHEAP, "solver.rate_correction": 2}
+TODAY = {"rve.update": "restore", "parallel.transport": "resident", "solver.anderson": 4,
+         "solver.predictor": "extrapolate"}
 # number -> (name, overrides); the numbers are fixed (the docs cite them), never reused
 VARIANTS = {
     1: ("restore, today's solver", {}),
-    2: ("cheap trial rounds (trial_rate 0.3)", CHEAP),
-    3: ("cheap rounds + rate correction", RATE_CORRECTION),
-    6: ("secant first iterate", {"solver.predictor": "secant"}),
-    8: ("secant along the iterate + noise-aware", {**SECANT, **NOISE_AWARE}),
     9: ("serialized (authors), today's solver", {"parallel.transport": "serialized"}),
 }
 SERIALIZED = 9
-LEARNED = {10: ("learned first iterate", {}),
-           11: ("learned first iterate + secant along the iterate + noise-aware",
-                {**SECANT, **NOISE_AWARE})}
-# variants deleted with their solver keys: number -> (name, the key; its measurement is
-# coupled.scene.RETIRED's)
-DELETED = {4: ("two-pass (corrections, then a straight re-solve)", "solver.two_pass"),
+LEARNED = {10: ("learned first iterate", {})}
+# variants deleted with their solver keys: number -> (name, the key or key=value; its
+# measurement is coupled.scene.RETIRED's or RETIRED_VALUES')
+DELETED = {2: ("cheap trial rounds (trial_rate 0.3)", "solver.trial_rate"),
+           3: ("cheap rounds + rate correction", "solver.rate_correction"),
+           4: ("two-pass (corrections, then a straight re-solve)", "solver.two_pass"),
            5: ("stall cut", "solver.stall_cut"),
-           7: ("rate correction + stall cut", "solver.stall_cut")}
+           6: ("secant first iterate", "solver.predictor=secant"),
+           7: ("rate correction + stall cut", "solver.stall_cut"),
+           8: ("secant along the iterate + noise-aware", "solver.secant"),
+           11: ("learned first iterate + secant along the iterate + noise-aware",
+                "solver.secant")}
+
+
+def deleted_why(key: str) -> str:
+    """When and why a DELETED variant's key (or key=value) was retired."""
+    dotted, _, value = key.partition("=")
+    sec, name = dotted.split(".")
+    r = RETIRED_VALUES[(sec, name, value)] if value else RETIRED[(sec, name)]
+    return f"{r.date}: {r.why}"
 
 
 def slug(name: str) -> str:
@@ -115,10 +108,10 @@ def main(argv=None):
     ap.add_argument("--set", action="append", default=[], metavar="section.key=value",
                     help="scene overrides for every run (e.g. specimen.elements=[1,1,2])")
     ap.add_argument("--only", nargs="+", metavar="K",
-                    help="run only these variants, by number or name slug (e.g. 3 or "
-                    "cheap-rounds-rate-correction; 1 and the ensemble always run)")
+                    help="run only these variants, by number or name slug (e.g. 9 or "
+                    "serialized-authors-today-s-solver; 1 and the ensemble always run)")
     ap.add_argument("--model", help="a response model (femxdem train --kind response): adds "
-                    "variants 10 and 11, the learned first iterate")
+                    "variant 10, the learned first iterate")
     a = ap.parse_args(argv)
     model, variants = None, dict(VARIANTS)
     if a.model:
@@ -183,9 +176,8 @@ def chosen_variants(only, variants: dict) -> list[int]:
             chosen.add(k)
         elif k in DELETED:
             name, key = DELETED[k]
-            why = RETIRED[tuple(key.split("."))].why
-            raise SystemExit(f"--only {word}: variant {k} ({name}) was deleted with {key}: "
-                             f"{why}")
+            raise SystemExit(f"--only {word}: variant {k} ({name}) was deleted with {key} on "
+                             f"{deleted_why(key)}")
         elif k in LEARNED:
             raise SystemExit(f"--only {word}: variant {k} needs --model (a response model)")
         else:
@@ -225,16 +217,6 @@ def member_zero(ens: Ensemble) -> Path:
     return Path(ens.members[member_name(0)])
 
 
-def straight_resolves(folder: Path, summary: dict) -> tuple[float | None, float | None]:
-    """The full-rate re-solves of cheap iterates: the share within the scene's rtol_force at
-    once, and their median force residual (None where the run made none)."""
-    rf = [f for step in summary.get("confirm_residuals", []) for f in step]
-    if not rf:
-        return None, None
-    rtol = load_scene(folder / "scene.toml").solver.rtol_force
-    return float(np.mean(np.asarray(rf) <= rtol)), float(np.median(rf))
-
-
 def logged_first_distances(folder: Path) -> list[float]:
     """The committed attempts' first-iterate distances read from the RVE log, for runs made
     before summary.json recorded them (studies.first_iterate; [] where it cannot tell)."""
@@ -249,7 +231,6 @@ def row(k, name, folder, ens: Ensemble) -> dict:
     s = json.loads((folder / "summary.json").read_text())
     c = run_cost(folder)
     v = judge(folder, ens)
-    resolve_pass, resolve_rf = straight_resolves(folder, s)
     first = s.get("first_iterate") or {}
     med = lambda v: float(np.median(v)) if v else None  # noqa: E731
     return dict(k=k, variant=name, folder=str(folder), rounds_per_step=c["rounds_per_step"],
@@ -261,7 +242,6 @@ def row(k, name, folder, ens: Ensemble) -> dict:
                 outside_share=s["outside_dem_stepping_share"], completed=s["completed"],
                 passed=v.passed, worst=v.worst, worst_label=BY_NAME[v.worst].label,
                 distance=v.distance, verdict=v.line(), cost=v.cost, quantities=v.rows,
-                noise=s.get("noise"), resolve_pass=resolve_pass, resolve_rf=resolve_rf,
                 first_distance=med([d for d in first.get("distance", []) if d is not None]
                                    or logged_first_distances(folder)),
                 nonml_distance=med([d for d in first.get("nonml_distance", [])
@@ -299,7 +279,6 @@ def aggregate(k, name, runs: list[dict]) -> dict:
                 completed=all(r["completed"] for r in runs),
                 **{key: median_range(runs, key) for key in ("rounds_per_step", "solve_equivalents",
                                               "dem_steps", "cut_steps", "failed_share",
-                                              "resolve_pass", "resolve_rf",
                                               "first_distance", "nonml_distance",
                                               "seconds_per_step")},
                 learned_off=[r["learned_off"] for r in runs])
@@ -338,10 +317,9 @@ def _print(rows, ens: Ensemble, a, base) -> None:
     ref = next(r for r in rows if r["k"] == 1)
     print("\n| variant | runs PASS | worst quantity (largest distance, × its tolerance) | "
           "rounds / step | full-solve equivalents | DEM steps vs 1 | cut steps | rounds in "
-          "failed attempts | straight re-solves within rtol at once | their residual | "
-          "first iterate's distance to the committed increment (the non-ML one's) | "
-          "s / load step |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "failed attempts | first iterate's distance to the committed increment (the "
+          "non-ML one's) | s / load step |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         member = " (members)" if r["k"] == 1 else ""
         print(f"| {r['k']}. {r['variant']}{member} | {r['passed']}/{r['repeats']} | "
@@ -350,8 +328,6 @@ def _print(rows, ens: Ensemble, a, base) -> None:
               f"{_ratio(r['dem_steps'], ref['dem_steps'])} | "
               f"{_spread(r['cut_steps'], '{:.0f}')} | "
               f"{_spread(r['failed_share'], '{:.0f} %', 100.0)} | "
-              f"{_spread(r['resolve_pass'], '{:.0f} %', 100.0)} | "
-              f"{_spread(r['resolve_rf'], '{:.3f}')} | "
               f"{_first_cell(r)} | {_spread(r['seconds_per_step'])} |")
     print("\nmedians over the repeats (their range in brackets); variant 1's runs are the "
           "ensemble's members, judged against an ensemble that holds them (the leave-one-out "

@@ -1,6 +1,6 @@
-"""Benchmark of the warm start (a learned Newton matrix): today's pure restore solver, the
-improved non-ML solver and the warm start side by side on one scene, judged against the
-perturbed ensemble of the reference (studies/ensemble.py, docs/ensemble.md).
+"""Benchmark of the warm start (a learned Newton matrix): today's pure restore solver and the
+warm start side by side on one scene, judged against the perturbed ensemble of the reference
+(studies/ensemble.py, docs/ensemble.md).
 
     .venv/bin/python studies/bench_surrogate.py --model MODEL.pt
         [--scene studies/scenes/bench.toml] [--steps 10] [--out runs/bench_surrogate]
@@ -8,24 +8,25 @@ perturbed ensemble of the reference (studies/ensemble.py, docs/ensemble.md).
 
 The model must be trained on data that does not come from these runs (e.g. restore logs of
 another packing seed: docs/surrogate.md). The ensemble (OUT/ensemble, ``--members`` runs)
-is that of studies/bench_coupled.py, and so are the folders of the first two variants: give
-both scripts the same ``--out`` and the runs are shared (a finished run is kept: the study
-resumes). The warm start's folder is named after the model's data hash, so another model
-runs anew.
+is that of studies/bench_coupled.py: give both scripts the same ``--out`` and the runs are
+shared (a finished run is kept: the study resumes). The warm start's folder is named after
+the model's data hash, so another model runs anew.
 
   1. pure restore, today's solver (eq. 9 matrix, Anderson 4, extrapolated first iterate):
      member 0 of the ensemble;
-  2. the improved non-ML solver (secant along the iterate and noise-aware convergence,
-     the secant Newton matrix and noise-aware convergence of the solver issue);
-  3. the warm start: 2 with the learned Newton matrix wherever the model is trusted (2's
-     secant where it is not).
+  3. the warm start: 1 with the learned Newton matrix wherever the model is trusted (eq. 9
+     where it is not).
+
+(2, the non-ML solver of the secant Newton matrix along the iterate and the noise-aware
+convergence, and 3's use of it were measured and retired on 2026-12-24:
+coupled.scene.RETIRED.)
 
 Printed: the verdict of each (``studies.ensemble.judge``: PASS/FAIL, the worst quantity and
 its distance in units of its tolerance), rounds per load step, cut steps, DEM steps, rounds
 per step and DEM steps as ratios to the members' median with their spread, worker seconds,
-wall per load step, the ratios to 1 and 2, the learned matrix's use (Gauss-point iterations
+wall per load step, the ratios to 1, the learned matrix's use (Gauss-point iterations
 shaped by it, and fall-backs), and the issue's targets. ``rounds_per_step.png``: the
-rounds each committed (sub)step took, for the three.
+rounds each committed (sub)step took, for both.
 """
 from __future__ import annotations
 
@@ -39,13 +40,11 @@ import numpy as np
 from coupled.run import run_scene
 from coupled.scene import load_scene
 from data_schema import read_records
-from studies.bench_coupled import (NOISE_AWARE, SECANT, TODAY, VERDICT_HEAD,
-                                   add_members_option, bench_ensemble, ensemble_lines,
-                                   member_zero, row, slug, verdict_cells)
+from studies.bench_coupled import (TODAY, VERDICT_HEAD, add_members_option, bench_ensemble,
+                                   ensemble_lines, member_zero, row, verdict_cells)
 from studies.cli import first_steps, packing_provider, parse_overrides
 
-TARGETS = {"rounds vs 1": 0.5, "DEM steps vs 1": 0.5, "rounds vs 2": 0.8,
-           "DEM steps vs 2": 0.8, "wall vs 1": 0.55}
+TARGETS = {"rounds vs 1": 0.5, "DEM steps vs 1": 0.5, "wall vs 1": 0.55}
 
 
 def main(argv=None) -> int:
@@ -74,11 +73,8 @@ def main(argv=None) -> int:
     provide = packing_provider(log=lambda m: None)
     variants = [
         (1, "pure restore, today's solver", member_zero(ens), {}, None),
-        (2, "improved non-ML solver (iterate secant + noise-aware)",
-         out / "restore-new-solver-iterate-secant-noise-aware", {**SECANT, **NOISE_AWARE}, None),
-        (3, "warm start: learned Newton matrix (+ the same; its secant where unsure)",
-         out / f"warm-start-secant-{predictor.data_hash[:8]}", {**SECANT, **NOISE_AWARE},
-         predictor),
+        (3, "warm start: learned Newton matrix (eq. 9 where unsure)",
+         out / f"warm-start-{predictor.data_hash[:8]}", {}, predictor),
     ]
     rows = []
     for k, name, folder, over, pred in variants:
@@ -108,24 +104,22 @@ def rounds_per_substep(folder) -> np.ndarray:
 
 
 def _print(rows, ens, a, base, predictor) -> None:
-    r1, r2 = rows[0], rows[1]
-    print(f"\n| variant | {VERDICT_HEAD} | rounds / step | cut steps | DEM steps | rounds vs 1 / "
-          "vs 2 | DEM steps vs 1 / vs 2 | worker s | s / load step (vs 1) | learned matrix: "
-          "points shaped / fall-backs |")
+    r1, w = rows
+    print(f"\n| variant | {VERDICT_HEAD} | rounds / step | cut steps | DEM steps | rounds vs 1 | "
+          "DEM steps vs 1 | worker s | s / load step (vs 1) | learned matrix: points shaped "
+          "/ fall-backs |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         p = r["predictor"]
         use = "–" if not p else f"{p['learned_points']} / {p['fallback_points']}"
         print(f"| {r['k']}. {r['variant']} | {verdict_cells(r)} | "
               f"{r['rounds_per_step']:.1f} | {r['cut_steps']} | "
-              f"{r['dem_steps']} | {r['rounds'] / r1['rounds']:.2f} / {r['rounds'] / r2['rounds']:.2f} | "
-              f"{r['dem_steps'] / r1['dem_steps']:.2f} / {r['dem_steps'] / r2['dem_steps']:.2f} | "
+              f"{r['dem_steps']} | {r['rounds'] / r1['rounds']:.2f} | "
+              f"{r['dem_steps'] / r1['dem_steps']:.2f} | "
               f"{r['worker_seconds']:.0f} | {r['seconds_per_step']:.1f} "
               f"({r['seconds_per_step'] / r1['seconds_per_step']:.2f}) | {use} |")
     print("\n".join(ensemble_lines(ens)))
-    w = rows[2]
     got = {"rounds vs 1": w["rounds"] / r1["rounds"], "DEM steps vs 1": w["dem_steps"] / r1["dem_steps"],
-           "rounds vs 2": w["rounds"] / r2["rounds"], "DEM steps vs 2": w["dem_steps"] / r2["dem_steps"],
            "wall vs 1": w["seconds_per_step"] / r1["seconds_per_step"]}
     print("targets of the warm start: " + ", ".join(
         f"{k} {v:.2f} (<= {TARGETS[k]}: {'met' if v <= TARGETS[k] else 'NOT met'})"

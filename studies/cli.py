@@ -336,12 +336,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--power", action="store_true", help="also judge physics changes it must "
                    "fail: confining -1/-2/-3/-5 %%, and the incremental scheme")
     p.add_argument("--variants", action="store_true", help="also judge the cheaper solver "
-                   "variants: secant along the iterate, noise-aware, both, rtol_force 0.05, 0.1, "
-                   "every load step in 2 sub-steps")
+                   "variants: rtol_force 0.05, 0.1, every load step in 2 sub-steps, a kept cut")
     p.add_argument("--realizations", type=int, default=0,
                    help="also judge K other packing seeds (the physics scatter)")
     p.add_argument("--only", nargs="+", metavar="NAME", help="of the --checks, --power and "
-                   "--variants runs, only these (e.g. secant-iterate serialized): a costly "
+                   "--variants runs, only these (e.g. substeps-2 serialized): a costly "
                    "scene judges a few")
     p.add_argument("--perturbation", type=float, default=None, metavar="SIZE",
                    help="the members' relative first-iterate perturbation (default "

@@ -746,11 +746,9 @@ VARIANTS = {
     # what the project built to be cheaper than the reference solver: re-judged unchanged
     "rtol_force-0.1": lambda sc: {"solver.rtol_force": 0.1},
     "rtol_force-0.05": lambda sc: {"solver.rtol_force": 0.05},
-    "secant-iterate": lambda sc: {"solver.secant": True, "solver.secant_mode": "iterate",
-                                  "solver.secant_floor": 0.05},
-    "noise-aware": lambda sc: {"solver.noise_every": 1},
-    "secant-iterate+noise": lambda sc: {"solver.secant": True, "solver.secant_mode": "iterate",
-                                        "solver.secant_floor": 0.05, "solver.noise_every": 1},
+    # (secant-iterate, noise-aware and secant-iterate+noise were judged and their keys
+    # retired on 2026-12-24: coupled.scene.RETIRED; their archived runs are text in the
+    # reports that judged them)
     # every load step in two committed halves: a restore round's DEM steps scale with the
     # increment, and a smaller increment needs fewer rounds (the bench members' cut steps: 3-4
     # rounds per half against 6-12 per whole step)

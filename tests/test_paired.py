@@ -69,3 +69,27 @@ def test_the_command_writes_the_tables_and_the_figure(tmp_path, capsys):
     assert (tmp_path / "p.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with pytest.raises(SystemExit):
         P.main([str(ARCHIVE / "pbc")])   # folders come in pairs
+
+
+def test_an_archived_variant_run_of_a_retired_key_still_reads_for_its_report(pbc, tmp_path):
+    """A variant run made before its key was retired (secant-iterate: solver.secant = true,
+    deleted 2026-12-24) keeps its verdict and cost: the report reads its records, not its
+    scene; its scene is another scene (never a member, never run over), with no error."""
+    import shutil
+    from coupled.run_folder import read_today
+    old = tmp_path / "secant-iterate"
+    shutil.copytree(ARCHIVE / "pbc" / "variant" / "keep-cut", old)
+    text = (old / "scene.toml").read_text()
+    text = text.replace('secant = false', 'secant = true').replace(
+        'secant_mode = "committed"', 'secant_mode = "iterate"').replace(
+        'secant_floor = 0.2', 'secant_floor = 0.05')
+    assert "secant = true" in text
+    (old / "scene.toml").write_text(text)
+    v = E.judge(old, pbc)
+    want = E.judge(ARCHIVE / "pbc" / "variant" / "keep-cut", pbc)
+    assert (v.passed, v.distance) == (want.passed, want.distance)
+    assert E.run_cost(old)["dem_steps"] == E.run_cost(ARCHIVE / "pbc" / "variant" /
+                                                      "keep-cut")["dem_steps"]
+    assert read_today(text) == text   # refused today: compared as written
+    from coupled.scene import load_scene
+    assert not E._same_scene(old, load_scene(pbc.scene, pbc.overrides))

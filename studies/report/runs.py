@@ -85,8 +85,9 @@ def load_run(path) -> RunData:
         # every variable, coordinates included (step and axial_strain index the step rows)
         res = {k: v.values for k, v in ds.variables.items()}
         text = ds.attrs.get("scene")
-    scene = load_scene(d / "scene.toml") if (d / "scene.toml").exists() \
-        else stored_scene_from_text(text)
+    # read for its records: a run made with a key retired since still reads
+    scene = load_scene(d / "scene.toml", reading=True) if (d / "scene.toml").exists() \
+        else stored_scene_from_text(text, reading=True)
     summary = json.loads((d / "summary.json").read_text()) if (d / "summary.json").exists() else None
     return RunData(d, scene.scene.name, scene, build_specimen(scene), res, summary)
 
