@@ -15,9 +15,7 @@ Semantics (one load step, Guo & Zhao 2016 section 2, Fig. 1):
 
 :class:`Material` adds the optional parts a run uses, each with a no-op default, so that
 the run loop never probes its material: ``plan_diagnostics``, ``save_states`` /
-``reload_states`` (restart checkpoints), ``stats`` and ``close``; and two a solver may use:
-``cheap_trial`` (a cheaper trial that only guides Newton: the DEM at a fraction of its
-steps per unit strain; a state that commits is always a ``trial``) and
+``reload_states`` (restart checkpoints), ``stats`` and ``close``; and one a solver uses:
 ``straight_dem_steps`` (what one straight solve of given increments costs, the unit of the
 run's cost in full-solve equivalents).
 """
@@ -130,16 +128,9 @@ class Material:
         """Microstructure of the committed state by name, (n, ...) arrays (none here)."""
         return {}
 
-    def cheap_trial(self, grad_du: np.ndarray, rate: float = 1.0) -> Response:
-        """A cheaper trial, only to guide Newton (what commits is a :meth:`trial`): at
-        ``rate`` (0 < rate <= 1) times the material's own loading rate (an RVE: rate ×
-        rve.steps_per_strain DEM steps per unit strain, from the same start-of-step state).
-        Materials without a rate answer :meth:`trial`."""
-        return self.trial(grad_du)
-
     def straight_dem_steps(self, grad_du: np.ndarray) -> int:
         """The DEM steps of one straight solve of every point at ``grad_du`` (n, 3, 3) from
-        the committed state at the material's own rate (0: no DEM)."""
+        the committed state (0: no DEM)."""
         return 0
 
     def plan_diagnostics(self, points: np.ndarray | None) -> None:

@@ -123,13 +123,11 @@ class RVE:
         self.scene.save(path)
 
     # -- deformation
-    def apply_increment(self, grad_du, rate: float = 1.0) -> int:
-        """Deform the cell by ∇Δu over ns steps (the RVE's boundary condition, Fig. 1);
-        ``rate`` < 1: at rate × steps_per_strain steps per unit strain (a cheaper solve)."""
+    def apply_increment(self, grad_du) -> int:
+        """Deform the cell by ∇Δu over ns steps (the RVE's boundary condition, Fig. 1)."""
         g = check_increment(grad_du)
         scene = self.scene
-        spp = self.steps_per_strain if rate == 1.0 else self.steps_per_strain * float(rate)
-        ns = steps_for_increment(g, spp, self.min_steps)
+        ns = steps_for_increment(g, self.steps_per_strain, self.min_steps)
         # (I + L dt)^ns = I + ∇Δu exactly, since YADE updates h ← (I + L dt) h each step
         step_map = matrix_root_increment(g, ns)
         scene.cell.velGrad = matrix3(step_map / scene.dt)
@@ -140,11 +138,10 @@ class RVE:
         scene.advance(1)
         return ns + 1
 
-    def solve(self, grad_du, diagnostics=(), rate: float = 1.0) -> SolveResult:
-        """Apply ∇Δu (at ``rate`` × steps_per_strain) and return stress, tangent and the
-        diagnostics asked for."""
+    def solve(self, grad_du, diagnostics=()) -> SolveResult:
+        """Apply ∇Δu and return stress, tangent and the diagnostics asked for."""
         t0 = time.perf_counter()
-        ns = self.apply_increment(grad_du, rate)
+        ns = self.apply_increment(grad_du)
         t1 = time.perf_counter()
         stress, tangent = self.stress_and_tangent()
         diag = self.diagnostics(diagnostics)

@@ -59,32 +59,17 @@ def state_file(folder, gauss_point: int) -> Path:
     return Path(folder) / f"gp{gauss_point:06d}.yade"
 
 
-def trial_payload(increments: dict, scale: float, rate: float = 1.0) -> tuple:
-    """A trial round's payload for one shard: (increments, scale), and the DEM rate (rate ×
-    rve.steps_per_strain) when a cheap round of the solver asks it."""
-    return (increments, scale) if rate == 1.0 else (increments, scale, float(rate))
-
-
-def payload_rate(payload) -> float:
-    """The DEM rate of a trial payload (1: a straight round at the scene's rate)."""
-    return float(payload[2]) if len(payload) > 2 else 1.0
-
-
-def trial_action(prev, prev_rate: float, g, scale: float, rate: float,
-                 options: RVEOptions) -> str:
+def trial_action(prev, g, scale: float, options: RVEOptions) -> str:
     """How a point answers a trial ∇Δu = g (the host and the fork snapshot decide alike):
     'first' (its first trial of the step, from the committed state), 'repeat' (the same
-    trial at the same rate again), 'correct' (the correction from its previous trial's
-    state) or 'restore' (back to the start of the step, then g). Corrections answer where
-    rve.update = 'incremental', at the same rate and for a correction at most
-    restore_ratio·scale (a cut step restores); a change of rate restores (a path mixing
-    rates is a straight solve at neither)."""
+    trial again), 'correct' (the correction from its previous trial's state) or 'restore'
+    (back to the start of the step, then g). Corrections answer where rve.update =
+    'incremental' and for a correction at most restore_ratio·scale (a cut step restores)."""
     if prev is None:
         return "first"
-    same_rate = rate == prev_rate
-    if same_rate and np.array_equal(g, prev):
+    if np.array_equal(g, prev):
         return "repeat"
-    if options.update == "incremental" and same_rate and \
+    if options.update == "incremental" and \
             np.abs(g - prev).max() <= options.restore_ratio * scale:
         return "correct"
     return "restore"
@@ -113,11 +98,9 @@ class RVEHost:
         self.extra_seconds = {}   # fork: gauss point -> its share of the fork (a restore)
         self.rves = {}        # gauss point -> RVE
         self.applied = {}     # gauss point -> ∇Δu the RVE holds since the start of the step
-        self.rates = {}       # gauss point -> the DEM rate of its last trial (1: the scene's)
         self.last = {}        # gauss point -> the last trial's result
         # since the last in-memory checkpoint: the increments of the committed steps (replayed
-        # after a restore) and those of the current step, each with its DEM rate; commits
-        # since that checkpoint
+        # after a restore) and those of the current step; commits since that checkpoint
         self.replay, self.pending, self.since_checkpoint = {}, {}, 0
         self.options = RVEOptions()
         self.restores = 0
@@ -149,7 +132,6 @@ class RVEHost:
         if not self.snapshots:    # fork: the snapshot process is the checkpoint
             self.rves[gp].checkpoint()
         self.applied[gp], self.replay[gp], self.pending[gp] = None, [], []
-        self.rates[gp] = 1.0
 
     def _restore(self, gp) -> int:
         """Back to the start of the step: the checkpoint, then the committed increments since
@@ -164,7 +146,7 @@ class RVEHost:
         rve.restore()
         self.restores += 1
         t0 = time.perf_counter()
-        steps = sum(rve.apply_increment(d, r) for d, r in self.replay[gp])
+        steps = sum(rve.apply_increment(d) for d in self.replay[gp])
         if self.replay[gp]:
             self.stepping += time.perf_counter() - t0
         return steps
@@ -173,20 +155,19 @@ class RVEHost:
         """This process was just forked from the snapshot: every RVE is at the start of the
         step. The points of ``fresh`` are restored (their next trial solves anew; the fork,
         ``seconds``, was their restore and is shared among them); the other points of
-        ``applied`` (gauss point -> (the ∇Δu of its last trial this step, its DEM rate)) are
-        solved again to that trial's state: the same operations from the same state, the
-        same numbers bit for bit (DEM stepping this host counts, no DEM solve of a round)."""
+        ``applied`` (gauss point -> the ∇Δu of its last trial this step) are solved again to
+        that trial's state: the same operations from the same state, the same numbers bit for
+        bit (DEM stepping this host counts, no DEM solve of a round)."""
         share = seconds / max(1, len(fresh))
-        for gp, (g, rate) in applied.items():
+        for gp, g in applied.items():
             self.applied[gp] = np.array(g, float)
-            self.rates[gp] = rate
-            self.pending[gp] = [(self.applied[gp], rate)]
+            self.pending[gp] = [self.applied[gp]]
             if gp in fresh:
                 self.at_start.add(gp)
                 self.extra_seconds[gp] = share
                 continue
             t0 = time.perf_counter()
-            res = self.rves[gp].solve(g, rate=rate)
+            res = self.rves[gp].solve(g)
             self.stepping += res.step_seconds
             self.last[gp] = TrialResult(res.stress, res.tangent, res.dem_steps,
                                         time.perf_counter() - t0, res.step_seconds, self.worker)
@@ -229,17 +210,14 @@ class RVEHost:
         path of its step), except after a step cut (the increment shrank: a correction would
         unload the packing), which restores. Incremental runs keep an in-memory checkpoint
         only every ``checkpoint_every`` commits (each costs as much as ~80 DEM steps); a
-        restore replays the committed increments since it.
-
-        A cheap round of the solver (:func:`trial_payload`) runs at rate × steps_per_strain;
-        :func:`trial_action` decides each point's answer.
+        restore replays the committed increments since it. :func:`trial_action` decides each
+        point's answer.
         """
-        increments, scale = payload[:2]
-        rate = payload_rate(payload)
+        increments, scale = payload
         out = {}
         for gp, g in increments.items():
             rve, prev = self.rves[gp], self.applied[gp]
-            action = trial_action(prev, self.rates[gp], g, scale, rate, self.options)
+            action = trial_action(prev, g, scale, self.options)
             if action == "repeat":
                 last = self.last[gp]             # the same trial again: nothing to do
                 out[gp] = TrialResult(last.stress, last.tangent, 0, 0.0, 0.0, self.worker,
@@ -255,11 +233,10 @@ class RVEHost:
                 replayed, restored = self._restore(gp), True
                 self.pending[gp] = []
                 applied = g
-            res = rve.solve(applied, rate=rate)
+            res = rve.solve(applied)
             self.stepping += res.step_seconds
-            self.pending[gp].append((applied, rate))
+            self.pending[gp].append(applied)
             self.applied[gp] = g.copy()
-            self.rates[gp] = rate
             self.last[gp] = out[gp] = TrialResult(
                 res.stress, res.tangent, res.dem_steps + replayed, time.perf_counter() - t0,
                 res.step_seconds, self.worker, restored=restored)
@@ -291,11 +268,9 @@ class RVEHost:
 
     def cmd_solve_serialized(self, payload) -> dict[int, SerializedSolve]:
         """items: (gauss point, scene bytes or None to start from the packing file, packing,
-        ∇Δu or None for no deformation, want diagnostics); a third payload entry: the DEM
-        rate of the solves. Every solve starts from the scene it is sent (the committed
-        state): corrections are not asked here."""
-        options, items = payload[:2]
-        rate = float(payload[2]) if len(payload) > 2 else 1.0
+        ∇Δu or None for no deformation, want diagnostics). Every solve starts from the scene
+        it is sent (the committed state): corrections are not asked here."""
+        options, items = payload
         self.options = options
         out = {}
         for gp, blob, packing, g, want_diag in items:
@@ -309,7 +284,7 @@ class RVEHost:
             if g is None:
                 stress, tangent = rve.stress_and_tangent()
             else:
-                res = rve.solve(g, rate=rate)
+                res = rve.solve(g)
                 self.stepping += res.step_seconds
                 stress, tangent = res.stress, res.tangent
                 result = TrialResult(stress, tangent, res.dem_steps, time.perf_counter() - t0,

@@ -26,7 +26,7 @@ import numpy as np
 from ..constitutive import Material, MaterialStats, Response
 from ..dem.increment import solve_steps
 from .backends import Backend, WorkerDied
-from .host import Assignment, RVEOptions, state_file, trial_payload
+from .host import Assignment, RVEOptions, state_file
 
 TRANSPORTS = ("resident", "serialized")
 
@@ -115,9 +115,10 @@ class ResidentTransport:
         return self.dispatch.round("load", [(self.options, self._shard(s))
                                             for s in self.dispatch.shards])
 
-    def trial(self, increments: dict, scale: float, rate: float = 1.0) -> dict:
-        payloads = [trial_payload({int(g): increments[g] for g in s if int(g) in increments},
-                                  scale, rate) for s in self.dispatch.shards]
+    def trial(self, increments: dict, scale: float) -> dict:
+        # one shard's payload: (its increments, scale)
+        payloads = [({int(g): increments[g] for g in s if int(g) in increments}, scale)
+                    for s in self.dispatch.shards]
         res = self.dispatch.round("trial", payloads)
         self.journal.append(("trial", payloads))
         return res
@@ -159,10 +160,9 @@ class SerializedTransport:
         self.pending = None
         dispatch.on_restart = lambda w: None   # stateless workers: repeating the round is enough
 
-    def _solve(self, increments: dict, blobs: dict, diagnostics=False, rate=1.0) -> dict:
+    def _solve(self, increments: dict, blobs: dict, diagnostics=False) -> dict:
         payloads = [(self.options, [(int(g), blobs[g], self.assignments[g].packing,
-                                     increments.get(int(g)), diagnostics) for g in s],
-                     *(() if rate == 1.0 else (float(rate),)))
+                                     increments.get(int(g)), diagnostics) for g in s])
                     for s in self.dispatch.shards]
         return self.dispatch.round("solve_serialized", payloads)
 
@@ -171,9 +171,9 @@ class SerializedTransport:
         self.blobs = {g: r.blob for g, r in res.items()}
         return {g: r.state for g, r in res.items()}
 
-    def trial(self, increments: dict, scale: float, rate: float = 1.0) -> dict:
+    def trial(self, increments: dict, scale: float) -> dict:
         # every solve starts from the committed scene
-        res = self._solve(increments, self.blobs, rate=rate)
+        res = self._solve(increments, self.blobs)
         self.pending = {g: r.blob for g, r in res.items()}
         return {g: r.result for g, r in res.items()}
 
@@ -240,20 +240,14 @@ class RVEPool(Material):
 
     # -- constitutive interface
     def trial(self, grad_du: np.ndarray) -> Response:
-        """Every point's response to its ∇Δu."""
-        return self.cheap_trial(grad_du)
-
-    def cheap_trial(self, grad_du: np.ndarray, rate: float = 1.0) -> Response:
-        """Every point's response to its ∇Δu at rate × rve.steps_per_strain DEM steps per
-        unit strain. A trial at another rate than the point's last restores
-        (coupled.pool.host.trial_action): under update = 'restore' the next ``trial`` is a
-        straight solve from the start of the step."""
+        """Every point's response to its ∇Δu (coupled.pool.host.trial_action: under update
+        = 'restore' every trial is a straight solve from the start of the step)."""
         grad_du = np.asarray(grad_du, float)
         n = self.n_points
         if grad_du.shape != (n, 3, 3):
             raise ValueError(f"grad_du must have shape ({n}, 3, 3), got {grad_du.shape}")
         scale = float(np.abs(grad_du).max())  # a cut step shrinks it: then restore
-        res = self.transport.trial({g: grad_du[g] for g in range(n)}, scale, rate)
+        res = self.transport.trial({g: grad_du[g] for g in range(n)}, scale)
         self.timing.count(res.values())
         stress, tangent = self._stress.copy(), self._tangent.copy()
         for g, r in res.items():
@@ -262,7 +256,7 @@ class RVEPool(Material):
         return Response(stress, tangent, solves=res)
 
     def straight_dem_steps(self, grad_du: np.ndarray) -> int:
-        """The DEM steps of one straight solve of every point at its ∇Δu, at the scene's rate."""
+        """The DEM steps of one straight solve of every point at its ∇Δu."""
         o = self.options
         return sum(solve_steps(g, o.steps_per_strain, o.min_steps) for g in np.asarray(grad_du))
 

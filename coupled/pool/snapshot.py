@@ -48,7 +48,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .host import RVEHost, payload_rate, trial_action
+from .host import RVEHost, trial_action
 
 _PR_SET_PDEATHSIG, _PR_SET_CHILD_SUBREAPER, _PR_GET_CHILD_SUBREAPER = 1, 36, 37
 _libc = None
@@ -270,7 +270,7 @@ def _send(conn: Connection, msg) -> None:
 class Snapshot:
     """One process of the fork scheme: the snapshot (``down is None``) or a trial child.
 
-    The snapshot keeps ``applied``: the ∇Δu and DEM rate of every point its trial child has
+    The snapshot keeps ``applied``: the ∇Δu of every point its trial child has
     solved this step. A round whose points all repeat their last trial goes to the same
     child; one that restarts points forks a new child from the committed state: the points
     it restarts are solved anew, the others of ``applied`` are solved again to their trial
@@ -281,7 +281,7 @@ class Snapshot:
     def __init__(self, up: Connection, relay: int, worker: int):
         self.up, self.relay = up, relay
         self.host = RVEHost(worker, snapshots=True)
-        self.applied: dict[int, tuple[np.ndarray, float]] = {}
+        self.applied: dict[int, np.ndarray] = {}
         self.child = None          # snapshot: (pid, connection) of its trial child
         self.down = None           # trial child: its connection to the snapshot
         self.pending = None        # trial child: the round it was forked for
@@ -380,11 +380,10 @@ class Snapshot:
             return None
 
     def _round(self, payload) -> None:
-        increments, scale = payload[:2]
-        rate = payload_rate(payload)
+        increments, scale = payload
         # the points this round restarts (as the host decides: coupled.pool.host.trial_action)
         fresh = {gp for gp, g in increments.items() if gp in self.applied and trial_action(
-            *self.applied[gp], g, scale, rate, self.host.options) == "restore"}
+            self.applied[gp], g, scale, self.host.options) == "restore"}
         reply = None
         for attempt in range(2):      # a child that died is forked again, once
             msg = ("trial", payload)
@@ -400,7 +399,7 @@ class Snapshot:
             return self._reply("error", "the trial child died twice in one round", 0.0)
         status, value, stepping, restores = reply
         if status == "ok":
-            self.applied.update({gp: (np.array(g, float), rate) for gp, g in increments.items()})
+            self.applied.update({gp: np.array(g, float) for gp, g in increments.items()})
             self.host.restores = restores
         else:                          # its state is unknown: the next round forks afresh
             self._discard()
