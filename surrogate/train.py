@@ -38,7 +38,8 @@ RANGE_MARGIN = 0.05
 SPREAD_QUANTILE, SPREAD_FACTOR = 0.95, 2.0
 """spread_threshold = SPREAD_FACTOR x the SPREAD_QUANTILE quantile of the validation spread."""
 SECANT_FLOOR = 0.2
-"""The per-point secant baseline's floor: coupled.fem.newton.SolverOptions.secant_floor."""
+"""The per-point secant baseline's floor (coupled.fem.secant.soften_along's default, the
+retired solver.secant_floor's)."""
 
 
 class ModelWorse(UserError):
