@@ -33,12 +33,12 @@ class NewtonMatrices:
         """The Newton matrix's tangent: eq. 9, replaced by a learned matrix where one is
         given and trusted (at an iterate H with its trial stress), and floored (if asked);
         the stress never sees it."""
-        self._softened = False
-        if self.newton_matrix is not None and H is not None and self._soften_ok:
+        self._learned_used = False
+        if self.newton_matrix is not None and H is not None and self._learned_ok:
             learned, trusted = self.newton_matrix.matrix(stress, tangent, H)
             tangent = np.where(trusted[:, None, None, None, None], learned, tangent)
             self._shaped = np.asarray(trusted, bool)
-            self._softened = bool(self._shaped.any())
+            self._learned_used = bool(self._shaped.any())
             n = int(self._shaped.sum())
             if self.matrix_history and self.matrix_history[-1][0] == step:
                 _, a, b = self.matrix_history[-1]

@@ -7,7 +7,7 @@ geometry x_n, always from the committed state), integrates f_int = ∫ Bᵀσ d�
 K = ∫ BᵀDB dΩ on the trial geometry x_n + Δu (material tangent only; no geometric
 stiffness), adds the follower confining pressure −p n on the current lateral faces (its
 load stiffness included by default) and solves K δ = R on the free DOFs (Anderson-mixed,
-optionally bounded), until the force residual ||R_free|| ≤ rtol_force · max(||reaction||,
+optionally bounded: coupled.fem.acceleration), until the force residual ||R_free|| ≤ rtol_force · max(||reaction||,
 ||f_ext||); then geometry, material state and strain are committed.
 An increment that fails (no convergence, an inverted element, a non-finite response, a
 singular tangent) is retried from the committed state at half the size, up to
@@ -16,7 +16,8 @@ singular tangent) is retried from the committed state at half the size, up to
 The parts of the solver, their public names importable from here as before: ``stepping``
 (the step loop and its cuts), ``predictor`` (the first iterate), ``residual``,
 ``convergence`` (the force criterion), ``matrices`` (the Newton matrix, its linear solve;
-``secant``: the learned matrix's protocol), ``acceleration`` (Anderson), ``records``
+``secant``: the learned matrix's protocol), ``acceleration`` (the correction: Anderson, the
+iterate bound), ``records``
 (records, checkpoints), ``loading``, ``options``, ``errors``.
 """
 from __future__ import annotations
@@ -28,7 +29,7 @@ from typing import Callable, Iterable
 import numpy as np
 
 from ..observers import CommitEvent, Observer, Observers, TrialEvent
-from .acceleration import anderson as _anderson
+from .acceleration import Corrections
 from .assembly import Assembler
 from .boundary import BoundaryConditions
 from .convergence import Convergence
@@ -51,7 +52,8 @@ __all__ = ["ElementInversion", "FEMError", "Increment", "IterationInfo", "Linear
            "StepRecord", "axial_loading", "isotropic_part", "load_schedule"]
 
 
-class Solver(NewtonMatrices, Predictors, Residuals, Convergence, Checkpointing, StepLoop):
+class Solver(NewtonMatrices, Corrections, Predictors, Residuals, Convergence, Checkpointing,
+             StepLoop):
     """Quasi-static FEM driver on one specimen with one constitutive model.
 
     model: anything implementing ``coupled.constitutive.Constitutive`` with
@@ -83,8 +85,8 @@ class Solver(NewtonMatrices, Predictors, Residuals, Convergence, Checkpointing, 
         self.first_iterate_model = first_iterate_model
         self._first_pair = None     # the attempt's first iterate (H used, H non-ML, trusted)
         self._shaped = None         # points whose current iterate a learned matrix shaped
-        self._soften_ok = True      # a learned matrix may shape this attempt's iterates
-        self._softened = False      # the last correction's matrix was learned (guarded)
+        self._learned_ok = True     # a learned matrix may shape this attempt's iterates
+        self._learned_used = False  # the last correction's matrix was learned (guarded)
         self.softened_dropped = 0   # attempts in which one made the residual rise (dropped)
         self.matrix_history: list[tuple[int, int, int]] = []   # (step, learned, fallback)
         self._step_trials = 0       # trials of the current (sub)step, failed attempts included
@@ -167,10 +169,10 @@ class Solver(NewtonMatrices, Predictors, Residuals, Convergence, Checkpointing, 
         x_load = x_n if (upd and o.pressure_stiffness) else None
         R = self._external(x_n, p_end) - asm.internal_force(self.geom, self.model.stress)
         du = self._first_iterate(dw, p_end, step, substep, frac, prescribed, x_load, R)
-        rd = 1.0
+        rd = 1.0                  # ||δ|| / ||Δu|| of the last correction (recorded)
         fh, dh = [], []
         xs, fs = [], []  # Anderson history: iterates and their Newton steps (free DOFs)
-        self._shaped, self._soften_ok, self._softened = None, True, False
+        self._shaped, self._learned_ok, self._learned_used = None, True, False
         back = None               # (iterate, residual, tangent, x) before a learned correction
         bound = None              # iterate_bound's trust radius in max|∇Δu| (set at round 1)
         for k in range(1, o.max_iter + 1):
@@ -194,7 +196,7 @@ class Solver(NewtonMatrices, Predictors, Residuals, Convergence, Checkpointing, 
                 # a learned matrix that made the residual rise is not used again in this
                 # attempt: the iterate before it is corrected with eq. 9 (a wrong model
                 # costs a round, never convergence)
-                self._soften_ok, self._shaped, self._softened = False, None, False
+                self._learned_ok, self._shaped, self._learned_used = False, None, False
                 self.softened_dropped += 1
                 du, (res, tangent_b, x_b) = back[0], back[1:]
                 xs.clear(), fs.clear()
@@ -209,38 +211,12 @@ class Solver(NewtonMatrices, Predictors, Residuals, Convergence, Checkpointing, 
                 break
             K, _ = asm.stiffness(res.geom, self._newton_tangent(resp.tangent, resp.stress, H, step),
                                  x_t if (upd and o.pressure_stiffness) else None, p_end)
-            back = (du.copy(), res, resp.tangent, x_t) if self._softened else None
-            delta = self._solve(K, res.R[asm.free_dofs])
-            if o.anderson > 0:
-                delta = _anderson(xs, fs, du[asm.free_dofs], delta, o.anderson)
-            if o.iterate_bound:
-                if bound is None:   # the step's own size: its first iterate, or the platen's
-                    bound = o.iterate_bound * max(float(np.abs(H).max()),
-                                                  abs(dw) / self.height0)
-                delta, bound = self._bounded(H, delta, bound)
+            back = (du.copy(), res, resp.tangent, x_t) if self._learned_used else None
+            delta, bound = self._correction(K, res, du, (xs, fs), H, dw, bound)
             du[asm.free_dofs] += delta
             nu = np.linalg.norm(du)
             rd = float(np.linalg.norm(delta) / nu) if nu > 0 else 0.0
         raise NotConverged(fh, "maximum iterations reached")
-
-    def _bounded(self, H: np.ndarray, delta: np.ndarray, bound: float):
-        """The correction ``delta`` (free DOFs) scaled so that no component of the next
-        iterate's ∇Δu exceeds ``bound`` in magnitude (never below the current iterate's own
-        largest: a bound only stops growth), and the bound for the next round: doubled when
-        it acted (the trust radius grows, as SNES's newtontr after an accepted step)."""
-        full = np.zeros(self.asm.n_dofs)
-        full[self.asm.free_dofs] = delta
-        dH = self.asm.gradient(self.geom, full.reshape(-1, 3)).ravel()
-        h = H.ravel()
-        cap = max(bound, float(np.abs(h).max()))
-        grow = dH != 0
-        if not grow.any() or float(np.abs(h + dH).max()) <= cap:
-            return delta, bound
-        # the largest α in (0, 1] with |h + α dH| <= cap componentwise
-        s = np.sign(dH[grow])
-        alpha = float(np.min((cap - s * h[grow]) / np.abs(dH[grow])))
-        self.bounded_corrections += 1
-        return max(0.0, min(1.0, alpha)) * delta, 2.0 * bound
 
     def _observe_trial(self, step, H, resp) -> None:
         if self._step_xyz is None:
