@@ -34,7 +34,8 @@ class NewtonMatrices:
         given and trusted (at an iterate H with its trial stress), and floored (if asked);
         the stress never sees it."""
         self._learned_used = False
-        if self.newton_matrix is not None and H is not None and self._learned_ok:
+        if (self.newton_matrix is not None and H is not None and self._learned_ok
+                and not self.past_peak):
             learned, trusted = self.newton_matrix.matrix(stress, tangent, H)
             tangent = np.where(trusted[:, None, None, None, None], learned, tangent)
             self._shaped = np.asarray(trusted, bool)
@@ -46,6 +47,22 @@ class NewtonMatrices:
             else:
                 self.matrix_history.append((step, n, len(trusted) - n))
         return tangent if self._floor is None else tangent + self._floor
+
+    @property
+    def past_peak(self) -> bool:
+        """A committed (sub)step's deviatoric axial stress |σ_a − p| fell below an earlier
+        one's. A learned matrix shapes the iterates only before that: past the peak equally
+        valid equilibrium paths part (a localized one among them), and a matrix softer than
+        eq. 9 steered Newton onto another branch than the reference's — measured on the small
+        default scene at rtol_force 0.01, 4 sub-steps: 8.3x the DEM steps, one sub-step's
+        iterates at max|∇Δu| 0.07 against the reference's 0.001 (docs/surrogate.md)."""
+        recs = self.records
+        seen = getattr(self, "_peak_seen", (0, False))
+        if len(recs) != seen[0]:
+            dev = [abs(r.nominal_axial_stress - r.pressure) for r in recs]
+            seen = (len(recs), any(d < max(dev[:i]) for i, d in enumerate(dev) if i))
+            self._peak_seen = seen
+        return seen[1]
 
     def _solve(self, K, rhs) -> np.ndarray:
         o = self.opt
