@@ -41,9 +41,7 @@ KNOWN_CIRCLE_IMPORTS_TODO: dict[str, str] = {}
 MAX_LINES = 600
 # modules over MAX_LINES today, each to be split (then taken off this list: an entry that
 # is no longer over MAX_LINES fails)
-LONG_MODULES_TODO: dict[str, str] = {
-    "coupled/scene.py": "TODO: being split by job on another branch (issue 37)",
-}
+LONG_MODULES_TODO: dict[str, str] = {}
 
 # what the top of studies/ holds besides packages and data folders (folders without Python)
 STUDIES_TOP_FILES = {"__init__.py", "cli.py"}

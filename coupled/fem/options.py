@@ -1,5 +1,5 @@
 """The Newton and step-control options of :class:`~coupled.fem.newton.Solver`: one source of
-the [solver] defaults (coupled/scene.py reads them from here)."""
+the [solver] defaults (coupled/scene/keys.py reads them from here)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -11,7 +11,7 @@ PREDICTORS = ("extrapolate", "tangent")
 @dataclass
 class SolverOptions:
     """Newton and step-control options. The defaults of the options a scene sets ([solver]
-    keys) are the scene's: coupled/scene.py reads them from here, so there is one source
+    keys) are the scene's: coupled/scene/keys.py reads them from here, so there is one source
     (they suit a noisy DEM material; analytic verification passes its own)."""
 
     rtol_force: float = 3e-2      # ||R_free|| / max(||reaction||, ||f_ext||): the criterion
