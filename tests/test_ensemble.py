@@ -272,12 +272,21 @@ def test_a_finished_run_of_older_code_is_the_same_scene(tmp_path):
     (tmp_path / "le.toml").write_text(LE)
     sc = load_scene(tmp_path / "le.toml")
     text = sc.to_toml()
-    older = "\n".join(line for line in text.splitlines() if not line.startswith("iterate_bound"))
+    older = "\n".join(line for line in text.splitlines()
+                      if not line.startswith("min_jacobian_ratio"))
     assert older != text
     run = tmp_path / "run"
     run.mkdir()
     (run / "scene.toml").write_text(older + "\n")
     assert E._same_scene(run, sc)
+    # a key whose default changed since reads at the default it ran with: another scene
+    unbounded = "\n".join(line for line in text.splitlines()
+                          if not line.startswith("iterate_bound"))
+    (tmp_path / "old").mkdir()
+    (tmp_path / "old" / "scene.toml").write_text(unbounded + "\n")
+    assert not E._same_scene(tmp_path / "old", sc)
+    assert E._same_scene(tmp_path / "old", load_scene(tmp_path / "le.toml",
+                                                      {"solver.iterate_bound": 0.0}))
     assert scene_differences(older, text) == []
     other = load_scene(tmp_path / "le.toml", {"solver.rtol_force": 1e-6})
     assert not E._same_scene(run, other)

@@ -156,6 +156,7 @@ def test_growth_bound_comes_from_the_table():
 # --------------------------------------------------------------------------- a graded run
 
 LE_SCENE = le_scene("graded", 5, loading={"first_step": 0.0001, "growth": 2.0},
+                    solver={"substeps": 1},   # a row per load step (the steps are the subject)
                     outputs={"every": 2, "checkpoint_every": 2, "vtk": False,
                              "figures": False})
 # 0.01, 0.02, 0.04, 0.08, 0.16 % (below the uniform 0.2 %), then 0.69 % left in 4 steps

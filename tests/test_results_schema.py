@@ -28,6 +28,7 @@ def run_dir(tmp_path_factory):
     r = subprocess.run(
         [EXE, "run", str(ROOT / "studies/scenes/default.toml"),
          "--set", "material.kind=linear_elastic", "--set", f"loading.steps={STEPS}",
+         "--set", "solver.substeps=1",   # a row per load step
          "--set", "loading.axial_strain=0.01", "--set", "loading.first_step=0",
          "--set", f"outputs.every={EVERY}",
          "--set", 'outputs.fields=["displacement","eps_q","eps_v","stress","p","q"]',

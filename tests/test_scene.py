@@ -314,7 +314,7 @@ def test_bounds_defaults_and_checks_come_from_the_table():
     assert bounds("rve", "friction") == (0.0, 1.5)
     assert bounds("rve", "pressure") == (0.0, None)      # positive: 0 itself is refused
     assert bounds("rve", "min_steps") == (1, 1_000_000)
-    assert default("solver", "rtol_force") == 3e-2 and default("solver", "max_iterations") == 12
+    assert default("solver", "rtol_force") == 1e-2 and default("solver", "max_iterations") == 12
     assert key_spec("solver", "predictor").choices == ("extrapolate", "tangent")
     assert check_value("rve", "friction", 1) == 1.0 and isinstance(check_value("rve", "seed", 3), int)
     with pytest.raises(SceneError, match=r"^contact: rve\.friction must be <= 1\.5, got 1\.6$"):

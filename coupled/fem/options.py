@@ -88,3 +88,13 @@ class SolverOptions:
             raise ValueError(f"iterate_bound must be 0 (off) or >= 1, got {self.iterate_bound!r}")
         if not 0.0 <= self.tangent_floor <= 1.0:
             raise ValueError(f"tangent_floor must be in [0, 1], got {self.tangent_floor!r}")
+
+
+REFERENCE = SolverOptions(rtol_force=1e-2, substeps=4, iterate_bound=4.0)
+"""The [solver] defaults a scene gets (coupled/scene/keys.py): the converged reference's
+setting, chosen on 2026-12-24 by the refinement study (docs/convergence.md) — rtol_force
+0.01 (was 0.03), every load step in 4 committed sub-steps (was 1), Newton's iterates bounded
+at 4× the step's own size (was unbounded). Cheaper than the settings before it (0.68× the
+DEM steps on the small default scene) and nearer the limit; runs stored before read as they
+ran (coupled.scene.CHANGED_DEFAULTS). The class defaults above stay the solver's own, which
+the analytic verification builds on."""

@@ -12,8 +12,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from ..dem.rve import DIAGNOSTICS
-from ..fem.newton import SolverOptions
-from ..fem.options import PREDICTORS
+from ..fem.options import PREDICTORS, REFERENCE
 
 
 class SceneError(ValueError):
@@ -49,8 +48,8 @@ _FOLDER_NAME = (r"[A-Za-z0-9_][A-Za-z0-9._-]{0,99}", "a folder name: letters, di
 # load steps of a run, whatever the schedule (the bound of [loading].steps)
 MAX_LOAD_STEPS = 100_000
 
-# the [solver] defaults are the FEM's own (one source): coupled.fem.newton.SolverOptions
-_SOLVER = SolverOptions()
+# the [solver] defaults: the converged reference (coupled.fem.options.REFERENCE, one source)
+_SOLVER = REFERENCE
 
 SECTIONS: dict[str, list[Key]] = {
     "scene": [

@@ -117,6 +117,12 @@ CHANGED_DEFAULTS: dict[tuple[str, str], Any] = {
     # true from 2026-12-23 (chosen by the ensembles: SECTION_NOTES["solver"]); the key came
     # on 2026-12-22, so runs stored before lack it and ran without it
     ("solver", "keep_cut"): False,
+    # 4 from 2026-12-24 (the refinement study, docs/convergence.md); the key came the same
+    # day, so runs stored before lack it and ran unbounded
+    ("solver", "iterate_bound"): 0.0,
+    # 4 from 2026-12-24 (the refinement study); runs stored before the key came ran whole
+    # steps. (rtol_force changed that day too, 0.03 -> 0.01, but every stored scene has it)
+    ("solver", "substeps"): 1,
 }
 """Keys whose default changed after runs had been stored without them: {key: old default}
 (:func:`as_stored`). A key added with a default that keeps the old behaviour needs no

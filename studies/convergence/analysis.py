@@ -105,7 +105,14 @@ class Sequence:
     curve_limits: dict[str, list[Limit]] = field(default_factory=dict)
 
     def distance(self, level: Level, name: str, split: int) -> tuple[float, float]:
-        """|level − limit| and its standard deviation, in the quantity's unit."""
+        """|level − limit| less what its own noise explains (√max(0, d² − u²): a level at the
+        limit is still a noisy mean away from a noisy limit, and an RMS over a curve's
+        points adds every point's noise) and the standard deviation u, in the quantity's
+        unit."""
+        d, u = self._raw_distance(level, name, split)
+        return float(np.sqrt(max(0.0, d * d - u * u))), u
+
+    def _raw_distance(self, level: Level, name: str, split: int) -> tuple[float, float]:
         if name in CURVES:
             mean, se = level.curve("sigma_a" if name == "sigma_a_pre" else "eps_v")
             sl = slice(0, split + 1) if name == "sigma_a_pre" else slice(None)
