@@ -73,6 +73,7 @@ class Level:
     value: object
     h: float
     runs: list[Run]
+    stopped: int = 0          # members that ran and stopped short (a step Newton gave up on)
 
     def stat(self, name: str, split: int) -> tuple[float, float, np.ndarray]:
         v = np.array([r.scalars(split)[name] for r in self.runs])
@@ -175,6 +176,11 @@ def measure(spec: Spec, root) -> Study:
         got = [read_run(point_folder(root, p) / member_name(k)) for k in range(members)]
         return [r for r in got if r is not None]
 
+    def stopped_of(p: Point, members: int) -> int:
+        return sum(1 for k in range(members)
+                   if (f := point_folder(root, p) / member_name(k) / "summary.json").exists()
+                   and not json.loads(f.read_text()).get("completed"))
+
     held = runs_of(spec.point(), spec.members)
     if not held:
         raise ValueError(f"{root}: the held point {spec.point().name} has no finished run")
@@ -182,7 +188,8 @@ def measure(spec: Spec, root) -> Study:
     split = int(np.argmax(sig))
     seqs = []
     for kn in spec.knobs:
-        levels = [Level(p, v, kn.size(v), runs_of(p, spec.members))
+        levels = [Level(p, v, kn.size(v), runs_of(p, spec.members),
+                        stopped_of(p, spec.members))
                   for p, v in zip(spec.sequence(kn), kn.levels)]
         seqs.append(_limits(Sequence(kn, [lv for lv in levels if lv.runs]), split))
     packings: dict[int, list[Run]] = {}

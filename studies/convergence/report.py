@@ -83,7 +83,8 @@ def lines(study: Study) -> list[str]:
             d = distances(study, seq, lv)
             dist = " / ".join(_fmt(d.get(n, (None,))[0], 2)
                               for n in ("peak", "pre_mean", "post_mean", "sigma_a_pre", "eps_v"))
-            out.append(f"| {lv.value:g} | {len(lv.runs)} | " + " | ".join(cells)
+            runs = f"{len(lv.runs)}" + (f" ({lv.stopped} stopped)" if lv.stopped else "")
+            out.append(f"| {lv.value:g} | {runs} | " + " | ".join(cells)
                        + f" | {'yes' if lv.cut else 'no'} | {level_cost(lv)} | {dist} |")
         out += ["", "| quantity | limit ± σ | order | kind |", "|---|---|---|---|"]
         for n, L in seq.limits.items():
