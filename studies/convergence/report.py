@@ -93,11 +93,43 @@ def lines(study: Study) -> list[str]:
                        f"{_fmt(L.order, 2) if L.order else '—'} | {L.kind}"
                        + (f" ({L.note})" if L.note else "") + " |")
         out.append("")
+    if len(study.packings) > 1:
+        out += _size_lines(study)
     if study.variants:
         out += _variant_lines(study)
     if study.scatter():
         out += ["### What accuracy costs", ""] + cheapest_lines(study)
     return out
+
+
+def _size_lines(study: Study) -> list[str]:
+    """The modelling choice beside the knobs: the held setting at each RVE size, over its
+    packings (mean ± standard deviation), and each size's mean against the held size's in
+    units of the difference's standard error (a size effect told apart from the packings)."""
+    names = ("peak", "pre_mean", "post_mean", "eps_v_last")
+    out = ["### RVE size (the held setting; a modelling choice, not a knob)", "",
+           "| particles | packings | " + " | ".join(f"{SCALARS[n][0]} ({SCALARS[n][1]})"
+                                                  for n in names)
+           + " | difference to the held size (standard errors): peak / pre / post | "
+           "DEM steps median |", "|---|---|" + "---|" * len(names) + "---|---|"]
+    n0 = study.held_particles
+    base = {n: np.array([r.scalars(study.split)[n] for r in study.packings[n0]]) for n in names}
+    for size in sorted(study.packings):
+        runs = study.packings[size]
+        vals = {n: np.array([r.scalars(study.split)[n] for r in runs]) for n in names}
+        cells = [f"{v.mean():.{2 if n == 'eps_v_last' else 1}f} ± "
+                 f"{(v.std(ddof=1) if len(v) > 1 else 0):.{2 if n == 'eps_v_last' else 1}f}"
+                 for n, v in vals.items()]
+        diff = []
+        for n in ("peak", "pre_mean", "post_mean"):
+            a, b = vals[n], base[n]
+            se = np.sqrt((a.var(ddof=1) / len(a) if len(a) > 1 else 0)
+                         + (b.var(ddof=1) / len(b) if len(b) > 1 else 0))
+            diff.append("—" if size == n0 or not se else f"{(a.mean() - b.mean()) / se:+.1f}")
+        dem = np.median([r.cost["dem_steps"] for r in runs])
+        out.append(f"| {size} | {len(runs)} | " + " | ".join(cells) + f" | {' / '.join(diff)} "
+                   f"| {dem / 1e3:.0f}k |")
+    return out + [""]
 
 
 def _variant_lines(study: Study) -> list[str]:
