@@ -151,23 +151,23 @@ SECTIONS: dict[str, list[Key]] = {
             "growth are then not used); [] = none", positive=True, hi=0.5),
     ],
     "solver": [
-        Key("rtol_force", "float", _SOLVER.rtol_force, "force residual / reaction for convergence (the DEM "
-            "stress of a few-hundred-particle RVE is rough at ~1%: tighter stalls). Chosen by "
-            "the ensemble verdict (docs/results.md): on the small default scene 0.05 and 0.1 "
-            "cost 0.66x and 0.24x the DEM steps but FAIL it (the pre-peak curve 1.12x and "
-            "2.25x its tolerance too high), on plane strain the peak 10 % and 47 % too high; "
-            "0.01 costs 2.4x and FAILs on the default scene at 1.04x T (its ε_q field; the peak "
-            "3.5 % lower): the reference's own tolerance error is at the ensemble's tolerance",
-            positive=True),
+        Key("rtol_force", "float", _SOLVER.rtol_force, "force residual / reaction for "
+            "convergence. 0.01 since 2026-12-24 (the refinement study, docs/convergence.md): "
+            "on the small default scene the peak σ_a falls 348 → 327 → 316 → 312 → 308 → 308 kPa "
+            "at 0.1 / 0.05 / 0.03 / 0.02 / 0.01 / 0.005 (first order, the limit 304.5 ± 0.6 "
+            "kPa; the packing σ 8.1 kPa); loose tolerances stop early on the stiff side. 0.03 "
+            "before (stored scenes say which)", positive=True),
         Key("max_iterations", "int", _SOLVER.max_iter, "Newton iterations per attempt; <= 200 bounds the RVE "
             "solves of one attempt", lo=1, hi=200),
         Key("max_cuts", "int", _SOLVER.max_cuts, "halvings of a step that does not converge; <= 20 (a step "
             "halved 20 times is 1e-6 of itself)", lo=0, hi=20),
         Key("substeps", "int", _SOLVER.substeps, "equal committed sub-steps each load step is "
             "applied in (outputs and the ensemble's verdict read the load-step ends); <= 16, so "
-            "a sub-step can still be cut twice above 1/64 of its load step. 2 cost 0.45x the DEM "
-            "steps on the small default scene and FAIL its ensemble at 2.10x T (the pre-peak "
-            "curve 1-3.5 % of the peak higher): not a default", lo=1, hi=16),
+            "a sub-step can still be cut twice above 1/64 of its load step. 4 since 2026-12-24 "
+            "(the refinement study: at rtol_force 0.01 whole steps cost 1.7x the DEM steps of "
+            "quarter steps and were cut, one member stopped; 1, 2, 4, 8 parts agree within the "
+            "members' scatter on the small default scene). 1 before (stored scenes without "
+            "the key read 1)", lo=1, hi=16),
         Key("keep_cut", "bool", _SOLVER.keep_cut, "after a step cut, the later load steps "
             "start at the sub-step size the cut reached (for the rest of the run) instead of "
             "failing at the whole step first; the committed sub-steps are straight solves as "
@@ -236,7 +236,14 @@ SECTIONS: dict[str, list[Key]] = {
 # what a reader of docs/scenes.md needs before a section's table
 SECTION_NOTES: dict[str, str] = {
     "solver": (
-        "The defaults are the reference scheme's settings, chosen by the ensemble verdict "
+        "The defaults since 2026-12-24 are the converged reference's setting, chosen by the "
+        "refinement study (docs/convergence.md; `femxdem convergence studies/refinement/"
+        "default.toml`): rtol_force 0.01, substeps 4, iterate_bound 4, with the scenes' 3e5 "
+        "DEM steps per unit strain. Its summed distance to the three knobs' limits on the "
+        "small default scene: 1.0 packing σ on the peak σ_a (σ = 8.1 kPa over 4 packings), "
+        "1.1 on the mean σ_a before the peak, 0.6 after it; the settings before (rtol_force "
+        "0.03, whole steps) 2.0 / 2.3 / 0.9 σ, at 1.4× the DEM steps. "
+        "Before that date, the defaults were the reference scheme's settings, chosen by the ensemble verdict "
         "(docs/ensemble.md; numbers in docs/results.md). A setting replaces a default only "
         "when it passes the verdict on every judged scene (the small default scene, plane "
         "strain 1 × 1 × 2 with packing seed 3, the benchmark scene's first 10 steps) and costs "
