@@ -191,11 +191,7 @@ def figures(study: Study, out) -> list[Path]:
             ax.set_title(f"{SCALARS[n][0]} ({SCALARS[n][1]})", fontsize=9)
         axes[0].legend(fontsize=7)
         fig.suptitle(f"{stem}: {seq.knob.name}", fontsize=10)
-        fig.tight_layout()
-        p = out / f"convergence_{stem}_{seq.knob.name}.png"
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
-        made.append(p)
+        made.append(_save(fig, out / f"convergence_{stem}_{seq.knob.name}.png"))
     pts = frontier_points(study)
     if pts:
         fig, ax = plt.subplots(figsize=(6, 4.5))
@@ -214,12 +210,16 @@ def figures(study: Study, out) -> list[Path]:
         ax.set_ylabel("peak σ_a: distance to the limit (% of the peak)")
         ax.legend(fontsize=8)
         ax.set_title(f"{stem}: what accuracy costs", fontsize=10)
-        fig.tight_layout()
-        p = out / f"convergence_{stem}_frontier.png"
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
-        made.append(p)
+        made.append(_save(fig, out / f"convergence_{stem}_frontier.png"))
     return made
+
+
+def _save(fig, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 TARGETS = (10.0, 5.0, 2.0, 1.0)
