@@ -37,6 +37,17 @@ def test_a_noisy_sequence_finds_its_limit_within_its_uncertainty():
     assert hits >= 36 and np.median(widths) < 1.5
 
 
+def test_a_sequence_that_flattens_has_an_uncertainty_reaching_its_finest_level():
+    """First order down to 0.02, then the finest two levels equal within their noise (a
+    floor): the fitted limit lies beyond the finest level, and its uncertainty covers it."""
+    h = np.array([0.1, 0.05, 0.03, 0.02, 0.01, 0.005])
+    q = 300 + 500 * h
+    q[-2:] = [308.1, 308.2]
+    L = limit(h, q, np.full(6, 0.5))
+    assert L.kind == "flattening" and L.value < 307
+    assert L.value + L.uncertainty >= 308.1
+
+
 def test_settled_and_non_monotone_sequences_are_said_so():
     flat = limit([0.1, 0.05, 0.02], [9.0, 9.02, 8.99], [0.02, 0.02, 0.02])
     assert flat.kind == "settled" and flat.order is None

@@ -106,24 +106,21 @@ class Sequence:
     curve_limits: dict[str, list[Limit]] = field(default_factory=dict)
 
     def distance(self, level: Level, name: str, split: int) -> tuple[float, float]:
-        """|level − limit| less what its own noise explains (√max(0, d² − u²): a level at the
-        limit is still a noisy mean away from a noisy limit, and an RMS over a curve's
-        points adds every point's noise) and the standard deviation u, in the quantity's
-        unit."""
-        d, u = self._raw_distance(level, name, split)
-        return float(np.sqrt(max(0.0, d * d - u * u))), u
-
-    def _raw_distance(self, level: Level, name: str, split: int) -> tuple[float, float]:
+        """|level − limit| less what the level's own scatter explains (√max(0, d² − s²), s
+        its standard error, the RMS of a curve's pointwise ones: a curve's RMS distance
+        adds every point's noise) and the distance's standard deviation (the level's and
+        the limit's), in the quantity's unit."""
         if name in CURVES:
             mean, se = level.curve("sigma_a" if name == "sigma_a_pre" else "eps_v")
             sl = slice(0, split + 1) if name == "sigma_a_pre" else slice(None)
             lim = self.curve_limits[name]
             d = np.array([mean[j] - lim[j].value for j in range(len(lim))])[sl]
-            u = np.array([np.hypot(se[j], lim[j].uncertainty) for j in range(len(lim))])[sl]
-            rms = float(np.sqrt(np.mean(d ** 2)))
-            return rms, float(np.sqrt(np.mean(u ** 2)))
+            lu = np.array([lim[j].uncertainty for j in range(len(lim))])[sl]
+            d2, s2 = float(np.mean(d ** 2)), float(np.mean(se[:len(lim)][sl] ** 2))
+            return float(np.sqrt(max(0.0, d2 - s2))), float(np.sqrt(s2 + np.mean(lu ** 2)))
         m, se, _ = level.stat(name, split)
-        return self.limits[name].distance(m, se)
+        d, u = self.limits[name].distance(m, se)
+        return float(np.sqrt(max(0.0, d * d - se * se))), u
 
 
 @dataclass

@@ -9,7 +9,9 @@ p and q* are fitted (weighted least squares, p on a grid in [P_MIN, P_MAX]; q* a
 linear given p), and the limit's uncertainty is the spread of q* over member resamplings of
 the levels (a parametric bootstrap with the levels' standard errors). Where the finest
 levels agree within their noise the sequence has **settled**: the limit is their weighted
-mean. Otherwise it is **not monotone**: no order is claimed, the limit is the finest level
+mean. A monotone sequence whose finest two levels agree within their noise while the fit
+goes on is **flattening**: a floor or a slower approach, which the data cannot tell apart,
+so the limit's uncertainty reaches the finest level. Otherwise it is **not monotone**: no order is claimed, the limit is the finest level
 with an uncertainty that covers its distance to the next one (said so in ``note``).
 """
 from __future__ import annotations
@@ -110,5 +112,12 @@ def limit(h, q, se=None, seed: int = 0) -> Limit:
         u = float(max(u, abs(v - q[-1]) * (0.5 if edge else 0.25)))
     settled = abs(q[-1] - v) <= NOISE_Z * max(se[-1], u)
     note = ("order at the edge of [{:g}, {:g}]".format(P_MIN, P_MAX) if edge else "")
+    if not settled and not beyond[-1]:
+        # the finest two agree within their noise while the fit through the coarser levels
+        # goes on: a floor (the DEM's own noise) or a slower approach than the fit's; the
+        # data cannot tell, so the uncertainty reaches the finest level
+        return Limit(v, float(max(u, abs(q[-1] - v))), p, "flattening",
+                     "the finest two levels agree within their noise, the fit through the "
+                     "coarser ones goes on: the uncertainty reaches the finest level")
     return Limit(v, u, p, "settled" if settled else "monotone",
                  note or ("the finest level is within its noise of the limit" if settled else ""))
