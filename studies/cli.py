@@ -206,7 +206,11 @@ def _cmd_convergence(args) -> int:
                   log=lambda m: print(m, flush=True))
     if args.dry_run:
         return 0
-    md = write_report(measure(spec, args.out), args.out, doc=args.doc)
+    study = measure(spec, args.out)
+    md = write_report(study, args.out, doc=args.doc)
+    if args.frontier_doc:
+        from .convergence.report import write_frontier
+        write_frontier(study, args.frontier_doc)
     print(md.read_text())
     print(f"report: {md}" + (f" and the block of {args.doc}" if args.doc else ""))
     return 0
@@ -349,6 +353,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="report the finished runs under --out, run nothing")
     p.add_argument("--doc", metavar="PAGE", default=None, help="also write the report into "
                    "this markdown page's block of the study (figures in its figures/)")
+    p.add_argument("--frontier-doc", metavar="PAGE", default=None, help="also write the "
+                   "error-against-cost figure and the cheapest-setting table into this page's "
+                   "block of the study (docs/accuracy_vs_time.md)")
     p.set_defaults(func=_cmd_convergence)
 
     p = sub.add_parser("compare", help="report: a candidate run against the perturbed "

@@ -316,6 +316,36 @@ def pareto(points):
 
 
 BLOCK = "<!-- convergence:{} -->", "<!-- /convergence:{} -->"
+FRONTIER_BLOCK = "<!-- frontier:{} -->", "<!-- /frontier:{} -->"
+
+
+def _replace_block(doc: Path, markers, stem: str, lines_: list[str]) -> None:
+    start, end = (m.format(stem) for m in markers)
+    block = "\n".join([start, *lines_, end])
+    text = doc.read_text() if doc.exists() else ""
+    if start in text and end in text:
+        head, rest = text.split(start, 1)
+        text = head + block + rest.split(end, 1)[1]
+    else:
+        text = text.rstrip("\n") + ("\n\n" if text else "") + block + "\n"
+    doc.write_text(text)
+
+
+def write_frontier(study: Study, doc, figures_dir=None) -> None:
+    """The study's error-against-cost figure and cheapest-setting table into ``doc``'s block
+    of this study (docs/accuracy_vs_time.md)."""
+    import os
+    doc = Path(doc)
+    fdir = Path(figures_dir or doc.parent / "figures")
+    fig = next(p for p in figures(study, fdir) if p.stem.endswith("_frontier"))
+    rel = Path(os.path.relpath(fdir, doc.parent)) / fig.name
+    sp = study.spec
+    _replace_block(doc, FRONTIER_BLOCK, sp.path.stem,
+                   [f"`femxdem convergence {Path(os.path.relpath(sp.path)).as_posix()} --out "
+                    f"runs/refine-{sp.path.stem} --frontier-doc {doc.as_posix()}`: every "
+                    "level a setting; its error the summed distance of its knobs to their "
+                    "limits.", "",
+                    f"![{fig.stem}]({rel.as_posix()})", "", *cheapest_lines(study)])
 
 
 def write_report(study: Study, out, doc=None, figures_dir=None) -> Path:
@@ -335,14 +365,6 @@ def write_report(study: Study, out, doc=None, figures_dir=None) -> Path:
         rel = [Path(p.name) for p in figures(study, fdir)]
         import os
         prefix = Path(os.path.relpath(fdir, doc.parent))
-        stem = study.spec.path.stem
-        start, end = (m.format(stem) for m in BLOCK)
-        block = "\n".join([start, *body, *(f"![{p.stem}]({prefix / p})" for p in rel), end])
-        text = doc.read_text() if doc.exists() else ""
-        if start in text and end in text:
-            head, rest = text.split(start, 1)
-            text = head + block + rest.split(end, 1)[1]
-        else:
-            text = text.rstrip("\n") + ("\n\n" if text else "") + block + "\n"
-        doc.write_text(text)
+        _replace_block(doc, BLOCK, study.spec.path.stem,
+                       [*body, *(f"![{p.stem}]({prefix / p})" for p in rel)])
     return md
