@@ -12,6 +12,11 @@ from coupled.scene import _toml_value
 FIELDS = ("displacement", "eps_q")
 TINY_RVE = {"particles": 60, "void_ratio": 0.62, "seed": 4}
 QUIET = {"vtk": False, "figures": False, "log": False, "checkpoint_every": 0}
+TEST_SOLVER = {"rtol_force": 0.03, "substeps": 1, "iterate_bound": 0.0}
+"""[solver] of every test scene, under the keys it gives itself: the setting the machinery tests were written
+at (the defaults before 2026-12-24). A 60-300-particle test RVE is not the converged
+reference, and whole steps keep the suite's runs short; the defaults themselves are tested
+in tests/test_scene.py, the bound in tests/test_fem_newton.py."""
 """[outputs] of a run whose files the test does not read: no VTK, figures, log, checkpoints."""
 
 
@@ -31,6 +36,7 @@ def scene_toml(name: str, **sections: dict) -> str:
     """TOML text of a scene called ``name`` with these sections (``scene=`` adds keys to
     ``[scene]``), in the order given."""
     sections = {"scene": {"name": name, **sections.pop("scene", {})}, **sections}
+    sections["solver"] = {**TEST_SOLVER, **sections.get("solver", {})}
     lines = [""]
     for sec, keys in sections.items():
         lines.append(f"[{sec}]")

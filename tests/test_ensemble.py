@@ -280,11 +280,12 @@ def test_a_finished_run_of_older_code_is_the_same_scene(tmp_path):
     (run / "scene.toml").write_text(older + "\n")
     assert E._same_scene(run, sc)
     # a key whose default changed since reads at the default it ran with: another scene
-    unbounded = "\n".join(line for line in text.splitlines()
+    bounded = load_scene(tmp_path / "le.toml", {"solver.iterate_bound": 4.0})
+    unbounded = "\n".join(line for line in bounded.to_toml().splitlines()
                           if not line.startswith("iterate_bound"))
     (tmp_path / "old").mkdir()
     (tmp_path / "old" / "scene.toml").write_text(unbounded + "\n")
-    assert not E._same_scene(tmp_path / "old", sc)
+    assert not E._same_scene(tmp_path / "old", bounded)
     assert E._same_scene(tmp_path / "old", load_scene(tmp_path / "le.toml",
                                                       {"solver.iterate_bound": 0.0}))
     assert scene_differences(older, text) == []
