@@ -306,6 +306,12 @@ test = "ctc"
 axial_strain = 0.004
 steps = 2
 
+[solver]
+# the setting the machinery tests are written at (tests/scenes.py TEST_SOLVER)
+rtol_force = 0.03
+substeps = 1
+iterate_bound = 0.0
+
 [parallel]
 backend = "serial"
 

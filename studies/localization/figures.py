@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..plotting import colorbar, figure, save
+from coupled.figures import colorbar, figure, save
 from .measure import PLANE_LABEL, element_edges, reference_gauss_xyz, slab
 
 PANELS = (("eps_q", "ε_q (-)", "jet"), ("void_ratio", "void ratio e (-)", "viridis"),

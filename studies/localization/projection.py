@@ -124,7 +124,7 @@ def _measure_here(scene_path, steps: int, repeats: int) -> dict:
     from coupled.dem.rve import RVE
     from coupled.scene import load_scene
     from rve_sampling.packing import prepare_packing
-    from studies.bench_rve import timed
+    from studies.bench.rve import timed
     from studies.report.runs import packing_spec
     scene = load_scene(scene_path)
     packing = prepare_packing(packing_spec(scene), log=lambda m: None)

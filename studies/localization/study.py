@@ -59,7 +59,7 @@ def analyse(folder, log=print, element_test: bool = True) -> dict:
     ``folder/rve_reference``); ``localization.json``, ``localization.md`` and the plane
     contours (``figures/localization_*.png``) written into the folder."""
     from studies.report.runs import assign_slugs, load_run
-    from studies.rve_reference import make_references
+    from studies.report.rve_reference import make_references
     from .figures import plane_figures
     from .measure import measure_run
     from .report import section_lines

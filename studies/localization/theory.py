@@ -23,7 +23,7 @@ the minor principal stress direction (horizontal in CTC and PBC, vertical in CTE
   Arthur et al. θ = 45° + (φ + ψ)/4.
 
 φ and ψ come from the pure-RVE element test of the run's own packing and path
-(:mod:`studies.rve_reference`, the open circles of the report's Fig. 6: the same confining
+(:mod:`studies.report.rve_reference`, the open circles of the report's Fig. 6: the same confining
 pressure and DEM steps per unit strain, to the run's final strain), its noisy curves smoothed
 by a moving least-squares line over a window of strain (:data:`STRESS_WINDOW`,
 :data:`DILATANCY_WINDOW`).
@@ -171,9 +171,9 @@ def angles_from_element_test(folder) -> dict:
 
 def element_test_for(run, folders) -> Path | None:
     """The element-test folder among ``folders`` (each holding ``<path>*/reference.json``)
-    made for the run's packing and loading (studies.rve_reference's key, any strain at least
+    made for the run's packing and loading (studies.report.rve_reference's key, any strain at least
     its peak's): the first found, or None."""
-    from studies.rve_reference import reference_key
+    from studies.report.rve_reference import reference_key
     want = reference_key(run, 0.0)
     want.pop("strain")
     for base in folders:
