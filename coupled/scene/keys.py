@@ -243,7 +243,7 @@ SECTION_NOTES: dict[str, str] = {
         "small default scene: 1.1 packing σ on the peak σ_a (σ = 8.1 kPa over 4 packings), "
         "1.2 on the mean σ_a before the peak, 0.8 after it; the settings before (rtol_force "
         "0.03, whole steps) 2.0 / 2.3 / 1.2 σ, at 1.4× the DEM steps. On small plane strain "
-        "(seed 3) the old 0.03 put the peak 11.6 % (3.1 σ, σ = 20.3 kPa) above the tolerance's "
+        "(seed 3) the old 0.03 put the peak 11.8 % (3.1 σ, σ = 20.3 kPa) above the tolerance's "
         "limit, 0.01 0.8 σ (the DEM rate not refined there). "
         "Before that date, the defaults were the reference scheme's settings, chosen by the ensemble verdict "
         "(docs/ensemble.md; numbers in docs/results.md). A setting replaces a default only "
