@@ -362,3 +362,24 @@ def test_tiny_run_to_a_record_and_a_report_section(tmp_path, packing_cache):
     assert "| peak σ_a | 311 kPa" in md
     assert "**CTE: diffuse failure, no band** (§4.2, Fig. 8(b)): not run" in md
     assert "localization-tiny_localization_xz.png" in md
+
+
+RECORDS = Path(__file__).parents[1] / "studies" / "localization" / "records"
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in RECORDS.glob("*")
+                                        if (p / "localization.md").exists()))
+def test_a_committed_record_gives_its_measurement_again(name, tmp_path, monkeypatch):
+    """A record measured again from its own files (results.nc, the cached element test)
+    gives the same localization.md but for the folder line, and runs no DEM."""
+    import shutil
+    from studies.localization.study import analyse
+    monkeypatch.setattr("coupled.dem.element_tests.run_element_test",
+                        lambda *a, **k: (_ for _ in ()).throw(AssertionError("DEM ran")),
+                        raising=False)
+    shutil.copytree(RECORDS / name, tmp_path / name)
+    analyse(tmp_path / name, log=lambda m: None)
+    kept = (RECORDS / name / "localization.md").read_text()
+    ran_in = kept.splitlines()[2].strip("`")            # the folder the run was measured in
+    made = (tmp_path / name / "localization.md").read_text().replace(str(tmp_path / name), ran_in)
+    assert made == kept
