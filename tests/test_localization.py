@@ -369,16 +369,19 @@ RECORDS = Path(__file__).parents[1] / "studies" / "localization" / "records"
 
 @pytest.mark.parametrize("name", sorted(p.name for p in RECORDS.glob("*")
                                         if (p / "localization.md").exists()))
-def test_a_committed_record_gives_its_measurement_again(name, tmp_path, monkeypatch):
+def test_a_committed_record_gives_its_measurement_again(name, tmp_path):
     """A record measured again from its own files (results.nc, the cached element test)
-    gives the same localization.md but for the folder line, and runs no DEM."""
+    gives the same localization.md but for the folder it names, and makes no element test
+    anew (the cached one is used as it is)."""
     import shutil
     from studies.localization.study import analyse
-    monkeypatch.setattr("coupled.dem.element_tests.run_element_test",
-                        lambda *a, **k: (_ for _ in ()).throw(AssertionError("DEM ran")),
-                        raising=False)
     shutil.copytree(RECORDS / name, tmp_path / name)
+    cached = {p: p.read_bytes() for p in (tmp_path / name / "rve_reference").rglob("*")
+              if p.is_file()}
     analyse(tmp_path / name, log=lambda m: None)
+    assert cached and cached == {p: p.read_bytes()
+                                 for p in (tmp_path / name / "rve_reference").rglob("*")
+                                 if p.is_file()}
     kept = (RECORDS / name / "localization.md").read_text()
     ran_in = kept.splitlines()[2].strip("`")            # the folder the run was measured in
     made = (tmp_path / name / "localization.md").read_text().replace(str(tmp_path / name), ran_in)
