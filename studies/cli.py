@@ -210,7 +210,8 @@ def _cmd_convergence(args) -> int:
     md = write_report(study, args.out, doc=args.doc)
     if args.frontier_doc:
         from .convergence.report import write_frontier
-        write_frontier(study, args.frontier_doc)
+        write_frontier(study, args.frontier_doc,
+                       made=Path(args.out) / f"convergence_{spec.path.stem}_frontier.png")
     print(md.read_text())
     print(f"report: {md}" + (f" and the block of {args.doc}" if args.doc else ""))
     return 0

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -145,9 +146,11 @@ class Study:
                 u2 += L.uncertainty ** 2
         return v, float(np.sqrt(u2))
 
-    def scatter(self, particles: int | None = None) -> dict[str, float]:
-        """Per quantity the standard deviation over the packings (the yardstick)."""
-        runs = self.packings.get(particles or self.held_particles, [])
+    @cached_property
+    def scatter(self) -> dict[str, float]:
+        """Per quantity the standard deviation over the packings at the held RVE size (the
+        yardstick); {} with fewer than 2."""
+        runs = self.packings.get(self.spec.held_particles, [])
         if len(runs) < 2:
             return {}
         out = {n: float(np.std([r.scalars(self.split)[n] for r in runs], ddof=1))
@@ -158,20 +161,19 @@ class Study:
         out["eps_v"] = float(np.sqrt(np.mean(ev.std(axis=0, ddof=1) ** 2)))
         return out
 
-    @property
-    def held_particles(self) -> int:
-        from coupled.scene import load_scene
-        return int(load_scene(self.spec.scene, self.spec.set).rve.particles)
-
 
 def measure(spec: Spec, root) -> Study:
     """The study's finished runs under ``root`` (a run folder or the archive) measured."""
     from studies.ensemble import member_name
     root = Path(root)
 
+    read: dict[str, list[Run]] = {}     # the held point is a level of every sequence
+
     def runs_of(p: Point, members: int) -> list[Run]:
-        got = [read_run(point_folder(root, p) / member_name(k)) for k in range(members)]
-        return [r for r in got if r is not None]
+        if p.name not in read:
+            got = [read_run(point_folder(root, p) / member_name(k)) for k in range(members)]
+            read[p.name] = [r for r in got if r is not None]
+        return read[p.name]
 
     def stopped_of(p: Point, members: int) -> int:
         return sum(1 for k in range(members)
@@ -190,14 +192,10 @@ def measure(spec: Spec, root) -> Study:
                   for p, v in zip(spec.sequence(kn), kn.levels)]
         seqs.append(_limits(Sequence(kn, [lv for lv in levels if lv.runs]), split))
     packings: dict[int, list[Run]] = {}
-    n0 = int(__import__("coupled.scene", fromlist=["load_scene"]).load_scene(
-        spec.scene, spec.set).rve.particles)
     for p in spec.packing_points():
-        seed, n = p.extra[0][1], p.extra[1][1]
-        r = (held[0] if seed == spec.seeds[0] and n == n0
-             else read_run(point_folder(root, p) / member_name(0)))
+        r = held[0] if spec.is_held(p) else read_run(point_folder(root, p) / member_name(0))
         if r is not None:
-            packings.setdefault(n, []).append(r)
+            packings.setdefault(p.extra[1][1], []).append(r)
     variants = [Level(p, None, float("nan"), runs_of(p, spec.members))
                 for p in spec.variant_points()]
     return Study(spec, seqs, packings, split, float(sig[split]),

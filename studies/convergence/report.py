@@ -27,7 +27,7 @@ def level_cost(lv: Level) -> str:
 def distances(study: Study, seq: Sequence, lv: Level) -> dict[str, tuple[float, float]]:
     """Per quantity the level's distance to its knob's limit, in packing standard deviations
     (value, its standard deviation)."""
-    sd = study.scatter()
+    sd = study.scatter
     out = {}
     for name in HEADLINE:
         if name not in sd or not sd[name] > 0:
@@ -39,27 +39,36 @@ def distances(study: Study, seq: Sequence, lv: Level) -> dict[str, tuple[float, 
     return out
 
 
-def setting_error(study: Study, values: dict) -> dict[str, float]:
-    """A setting's summed distance to the limits (the knobs' distances add: each measured with
-    the others held), per quantity in packing standard deviations; NaN where a knob's level
-    has not been run."""
-    total = {n: 0.0 for n in HEADLINE}
+def summed_distance(study: Study, values: dict, name: str) -> tuple[float, float]:
+    """A setting's summed distance to the limits of one quantity (the knobs' distances add:
+    each was measured with the others held) and its standard deviation, in the quantity's
+    unit; NaN where a knob's level at that setting has not been run or has no limit."""
+    d, u2 = 0.0, 0.0
     for seq in study.sequences:
         lv = next((x for x in seq.levels if x.value == values.get(seq.knob.key)), None)
-        d = distances(study, seq, lv) if lv else {}
-        for n in total:
-            total[n] += d.get(n, (float("nan"),))[0]
-    return total
+        if lv is None or (name in SCALARS and name not in seq.limits):
+            return float("nan"), float("nan")
+        dk, uk = seq.distance(lv, name, study.split)
+        d, u2 = d + dk, u2 + uk ** 2
+    return d, float(np.sqrt(u2))
+
+
+def setting_error(study: Study, values: dict) -> dict[str, float]:
+    """A setting's summed distance to the limits per quantity, in packing standard
+    deviations; NaN where a knob's level has not been run or the packings give no σ."""
+    sd = study.scatter
+    return {n: (summed_distance(study, values, n)[0] / sd[n] if sd.get(n, 0) > 0
+                else float("nan")) for n in HEADLINE}
 
 
 def lines(study: Study) -> list[str]:
-    sp, sd = study.spec, study.scatter()
+    sp, sd = study.spec, study.scatter
     out = [f"Study `{sp.path.name}`: scene `{sp.scene.name}` with {sp.set or {}}"
            + (f", its first {sp.steps} load steps" if sp.steps else "")
            + f"; {sp.members} members per level; held: "
            + ", ".join(f"`{k}` = {v:g}" if isinstance(v, float) else f"`{k}` = {v}"
                        for k, v in sp.held.items()) + ".", ""]
-    npk = len(study.packings.get(study.held_particles, []))
+    npk = len(study.packings.get(study.spec.held_particles, []))
     out += [f"**Yardstick** — standard deviation over {npk} packings at the held setting "
             f"(member 0 of each; mean peak of the held point {study.peak:.1f} kPa):", "",
             "| quantity | packing σ |", "|---|---|"]
@@ -97,7 +106,7 @@ def lines(study: Study) -> list[str]:
         out += _size_lines(study)
     if study.variants:
         out += _variant_lines(study)
-    if study.scatter():
+    if study.scatter:
         out += ["### What accuracy costs", ""] + cheapest_lines(study)
     return out
 
@@ -112,7 +121,7 @@ def _size_lines(study: Study) -> list[str]:
                                                   for n in names)
            + " | difference to the held size (standard errors): peak / pre / post | "
            "DEM steps median |", "|---|---|" + "---|" * len(names) + "---|---|"]
-    n0 = study.held_particles
+    n0 = study.spec.held_particles
     base = {n: np.array([r.scalars(study.split)[n] for r in study.packings[n0]]) for n in names}
     for size in sorted(study.packings):
         runs = study.packings[size]
@@ -135,7 +144,7 @@ def _size_lines(study: Study) -> list[str]:
 def _variant_lines(study: Study) -> list[str]:
     """Each [variants] entry beside the held point: its quantities, cost and distance to the
     overall limit (every knob refined), in packing standard deviations."""
-    sd = study.scatter()
+    sd = study.scatter
     names = ("peak", "pre_mean", "post_mean")
     out = ["### Variants of the held point", "",
            "| run | changes | runs | peak σ_a (kPa) | pre-peak mean | post-peak mean | cut "
@@ -157,16 +166,26 @@ def _variant_lines(study: Study) -> list[str]:
 
 
 def figures(study: Study, out) -> list[Path]:
-    """Per knob the scalars against h (members, level means, the limit's band, the packing
-    band) — ``convergence_<study>_<knob>.png`` — and the error-cost plane with its frontier
-    (``convergence_<study>_frontier.png``)."""
+    """The knob figures and the frontier figure (when there are points to draw)."""
+    front = frontier_figure(study, out)
+    return knob_figures(study, out) + ([front] if front else [])
+
+
+def _pyplot(out):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    Path(out).mkdir(parents=True, exist_ok=True)
+    return plt
+
+
+def knob_figures(study: Study, out) -> list[Path]:
+    """Per knob the scalars against h (members, level means, the limit's band, the packing
+    band): ``convergence_<study>_<knob>.png``."""
+    plt = _pyplot(out)
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     made = []
-    sd = study.scatter()
+    sd = study.scatter
     stem = study.spec.path.stem
     names = ("peak", "pre_mean", "post_mean", "eps_v_last")
     for seq in study.sequences:
@@ -192,26 +211,34 @@ def figures(study: Study, out) -> list[Path]:
         axes[0].legend(fontsize=7)
         fig.suptitle(f"{stem}: {seq.knob.name}", fontsize=10)
         made.append(_save(fig, out / f"convergence_{stem}_{seq.knob.name}.png"))
-    pts = frontier_points(study)
-    if pts:
-        fig, ax = plt.subplots(figsize=(6, 4.5))
-        for i, seq in enumerate(study.sequences):
-            xs = [(c, e) for name, c, e, kn in pts if kn == seq.knob.name]
-            if xs:
-                ax.plot(*zip(*xs), "o-", color=f"C{i}", label=seq.knob.name)
-        front = pareto([(c, e) for _, c, e, _ in pts])
-        ax.step(*zip(*front), where="post", color="k", lw=1, label="frontier")
-        if "peak" in sd:
-            ax.axhline(100 * sd["peak"] / study.peak, color="C2", ls="--",
-                       label="packing σ of the peak")
-        ax.set_xscale("log")
-        ax.set_yscale("log")
-        ax.set_xlabel("DEM steps per run (median over members)")
-        ax.set_ylabel("peak σ_a: distance to the limit (% of the peak)")
-        ax.legend(fontsize=8)
-        ax.set_title(f"{stem}: what accuracy costs", fontsize=10)
-        made.append(_save(fig, out / f"convergence_{stem}_frontier.png"))
     return made
+
+
+def frontier_figure(study: Study, out) -> Path | None:
+    """The error-cost plane of every level with its frontier and the packing scatter:
+    ``convergence_<study>_frontier.png`` (None: no level to draw)."""
+    pts = frontier_points(study)
+    if not pts:
+        return None
+    plt = _pyplot(out)
+    sd, stem = study.scatter, study.spec.path.stem
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    for i, seq in enumerate(study.sequences):
+        xs = [(c, e) for name, c, e, kn in pts if kn == seq.knob.name]
+        if xs:
+            ax.plot(*zip(*xs), "o-", color=f"C{i}", label=seq.knob.name)
+    front = pareto([(c, e) for _, c, e, _ in pts])
+    ax.step(*zip(*front), where="post", color="k", lw=1, label="frontier")
+    if "peak" in sd:
+        ax.axhline(100 * sd["peak"] / study.peak, color="C2", ls="--",
+                   label="packing σ of the peak")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("DEM steps per run (median over members)")
+    ax.set_ylabel("peak σ_a: distance to the limit (% of the peak)")
+    ax.legend(fontsize=8)
+    ax.set_title(f"{stem}: what accuracy costs", fontsize=10)
+    return _save(fig, Path(out) / f"convergence_{stem}_frontier.png")
 
 
 def _save(fig, path: Path) -> Path:
@@ -226,27 +253,24 @@ TARGETS = (10.0, 5.0, 2.0, 1.0)
 """Peak errors (% of the peak) the cheapest-setting table answers for."""
 
 
+def _held_values(study: Study) -> dict:
+    return {seq.knob.key: study.spec.held[seq.knob.key] for seq in study.sequences}
+
+
 def settings(study: Study) -> list[dict]:
-    """Every run setting (each knob's levels, the others held; the variants): its summed
-    distance to the limits per quantity (packing σ), the peak's in % of the peak, and cost."""
-    sd = study.scatter()
-    held = {seq.knob.key: study.spec.held[seq.knob.key] for seq in study.sequences}
+    """Every run setting (each knob's levels, the others held), once: its summed distance
+    to the limits per quantity (packing σ), the peak's in % of the peak ± its standard
+    deviation, and its level (the cost)."""
     rows, seen = [], set()
     for seq in study.sequences:
         for lv in seq.levels:
             if lv.point.name in seen:
                 continue
             seen.add(lv.point.name)
-            values = {**held, seq.knob.key: lv.value}
-            err = setting_error(study, values)
-            peak_u = 0.0
-            for s2 in study.sequences:
-                l2 = next((x for x in s2.levels if x.value == values[s2.knob.key]), None)
-                if l2 is not None and "peak" in s2.limits:
-                    peak_u += s2.distance(l2, "peak", study.split)[1] ** 2
-            rows.append({"setting": values, "level": lv, "error": err,
-                         "peak_pct": 100 * err["peak"] * sd.get("peak", np.nan) / study.peak,
-                         "peak_pct_u": 100 * np.sqrt(peak_u) / study.peak})
+            values = {**_held_values(study), seq.knob.key: lv.value}
+            d, u = summed_distance(study, values, "peak")
+            rows.append({"setting": values, "level": lv, "error": setting_error(study, values),
+                         "peak_pct": 100 * d / study.peak, "peak_pct_u": 100 * u / study.peak})
     return rows
 
 
@@ -284,20 +308,14 @@ def _setting_text(values: dict) -> str:
 
 
 def frontier_points(study: Study) -> list[tuple[str, float, float, str]]:
-    """(setting, DEM steps, peak error % of the peak, knob) of every level: the error of a
-    setting is its knobs' summed distance to their limits (the held knobs' included)."""
+    """(setting, DEM steps, peak error % of the peak, knob) of every level of every knob (the
+    held point in each, so that each knob's line is whole): the error of a setting is its
+    knobs' summed distance to their limits (the held knobs' included)."""
     pts = []
-    held = {kn.knob.key: study.spec.held[kn.knob.key] for kn in study.sequences}
     for seq in study.sequences:
         for lv in seq.levels:
-            values = {**held, seq.knob.key: lv.value}
-            err = 0.0
-            for s2 in study.sequences:
-                l2 = next((x for x in s2.levels if x.value == values[s2.knob.key]), None)
-                if l2 is None or "peak" not in s2.limits:
-                    err = float("nan")
-                    break
-                err += s2.distance(l2, "peak", study.split)[0]
+            err = summed_distance(study, {**_held_values(study), seq.knob.key: lv.value},
+                                  "peak")[0]
             c = lv.cost("dem_steps")
             if c and np.isfinite(err):
                 pts.append((lv.point.name, c["median"], max(100 * err / study.peak, 1e-3),
@@ -331,27 +349,44 @@ def _replace_block(doc: Path, markers, stem: str, lines_: list[str]) -> None:
     doc.write_text(text)
 
 
-def write_frontier(study: Study, doc, figures_dir=None) -> None:
+def _figures_dir(doc: Path, figures_dir=None) -> Path:
+    fdir = Path(figures_dir or doc.parent / "figures")
+    fdir.mkdir(parents=True, exist_ok=True)
+    return fdir
+
+
+def _into(fdir: Path, made: Path) -> Path:
+    """A figure already drawn, copied into ``fdir`` (drawn once, shown in two places)."""
+    import shutil
+    target = fdir / made.name
+    if target.resolve() != made.resolve():
+        shutil.copy2(made, target)
+    return target
+
+
+def write_frontier(study: Study, doc, figures_dir=None, made: Path | None = None) -> None:
     """The study's error-against-cost figure and cheapest-setting table into ``doc``'s block
-    of this study (docs/accuracy_vs_time.md)."""
+    of this study (docs/accuracy_vs_time.md); ``made``: that figure if already drawn (by
+    :func:`write_report`), copied instead of drawn again."""
     import os
     doc = Path(doc)
-    fdir = Path(figures_dir or doc.parent / "figures")
-    fig = next(p for p in figures(study, fdir) if p.stem.endswith("_frontier"))
-    rel = Path(os.path.relpath(fdir, doc.parent)) / fig.name
+    fdir = _figures_dir(doc, figures_dir)
+    fig = _into(fdir, made) if made and made.exists() else frontier_figure(study, fdir)
     sp = study.spec
+    image = ([f"![{fig.stem}]({(Path(os.path.relpath(fdir, doc.parent)) / fig.name).as_posix()})",
+              ""] if fig else [])
     _replace_block(doc, FRONTIER_BLOCK, sp.path.stem,
                    [f"`femxdem convergence {Path(os.path.relpath(sp.path)).as_posix()} --out "
                     f"runs/refine-{sp.path.stem} --frontier-doc {doc.as_posix()}`: every "
                     "level a setting; its error the summed distance of its knobs to their "
-                    "limits.", "",
-                    f"![{fig.stem}]({rel.as_posix()})", "", *cheapest_lines(study)])
+                    "limits.", "", *image, *cheapest_lines(study)])
 
 
 def write_report(study: Study, out, doc=None, figures_dir=None) -> Path:
     """``out/convergence.md`` (tables, the figures beside it); with ``doc`` the same text
     also replaces that page's block of this study (between BLOCK's markers; appended when
-    the page has none), its figures in ``figures_dir``."""
+    the page has none), its figures copied to ``figures_dir``."""
+    import os
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     body = lines(study)
@@ -360,11 +395,8 @@ def write_report(study: Study, out, doc=None, figures_dir=None) -> Path:
     md.write_text("\n".join(body + [f"![{p.stem}]({p.name})" for p in figs]) + "\n")
     if doc:
         doc = Path(doc)
-        fdir = Path(figures_dir or doc.parent / "figures")
-        fdir.mkdir(parents=True, exist_ok=True)
-        rel = [Path(p.name) for p in figures(study, fdir)]
-        import os
+        fdir = _figures_dir(doc, figures_dir)
         prefix = Path(os.path.relpath(fdir, doc.parent))
         _replace_block(doc, BLOCK, study.spec.path.stem,
-                       [*body, *(f"![{p.stem}]({prefix / p})" for p in rel)])
+                       [*body, *(f"![{p.stem}]({prefix / _into(fdir, p).name})" for p in figs)])
     return md

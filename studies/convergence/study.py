@@ -21,6 +21,7 @@ import statistics
 import time
 import tomllib
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 from coupled.errors import UserError
@@ -160,6 +161,17 @@ class Spec:
                 out.append(Point(base.values, extra))
         return out
 
+    @cached_property
+    def held_particles(self) -> int:
+        """The RVE size of the study's scene (the held point's)."""
+        from coupled.scene import load_scene
+        return int(load_scene(self.scene, self.set).rve.particles)
+
+    def is_held(self, point: Point) -> bool:
+        """A packing point that is the held point itself (its first seed, the scene's size)."""
+        return (point.extra[0][1] == self.seeds[0]
+                and point.extra[1][1] == self.held_particles)
+
     def base_overrides(self) -> dict:
         """The study's scene: [set] and the first ``steps`` load steps, no figures or VTK,
         checkpoints every 5 steps (a member resumes after a stop)."""
@@ -196,23 +208,15 @@ def planned(spec: Spec, knobs: list[str] | None = None, packings: bool = True,
                 seen.add(p.name)
                 points.append(p)
     runs = [(p, 0) for p in points]
-    others = []
-    n0 = _held_particles(spec)
-    if packings and not knobs:
-        others = [p for p in spec.packing_points()
-                  if not (p.extra[0][1] == spec.seeds[0] and p.extra[1][1] == n0)]
+    others = ([p for p in spec.packing_points() if not spec.is_held(p)]
+              if packings and not knobs else [])
     # the yardstick (other packings at the held RVE size) right after each level's first
     # run: the first results a stopped study can be read against
-    first = [p for p in others if p.extra[1][1] == n0]
+    first = [p for p in others if p.extra[1][1] == spec.held_particles]
     variants = spec.variant_points() if not knobs else []
     return (runs + [(p, 0) for p in first] + [(p, k) for k in range(1, m) for p in points]
             + [(p, k) for k in range(m) for p in variants]
             + [(p, 0) for p in others if p not in first])
-
-
-def _held_particles(spec: Spec) -> int:
-    from coupled.scene import load_scene
-    return int(load_scene(spec.scene, spec.set).rve.particles)
 
 
 def run_study(spec: Spec, out, knobs=None, packings: bool = True, members: int | None = None,
