@@ -4,6 +4,8 @@ coupled.fem.secant.NewtonMatrix), floored by the isotropic part of the initial t
 K δ = R by the linear solver of coupled.fem.linear."""
 from __future__ import annotations
 
+from itertools import accumulate
+
 import numpy as np
 
 from .errors import LinearSolverError
@@ -51,18 +53,15 @@ class NewtonMatrices:
     @property
     def past_peak(self) -> bool:
         """A committed (sub)step's deviatoric axial stress |σ_a − p| fell below an earlier
-        one's. A learned matrix shapes the iterates only before that: past the peak equally
-        valid equilibrium paths part (a localized one among them), and a matrix softer than
-        eq. 9 steered Newton onto another branch than the reference's — measured on the small
-        default scene at rtol_force 0.01, 4 sub-steps: 8.3x the DEM steps, one sub-step's
-        iterates at max|∇Δu| 0.07 against the reference's 0.001 (docs/surrogate.md)."""
-        recs = self.records
-        seen = getattr(self, "_peak_seen", (0, False))
-        if len(recs) != seen[0]:
-            dev = [abs(r.nominal_axial_stress - r.pressure) for r in recs]
-            seen = (len(recs), any(d < max(dev[:i]) for i, d in enumerate(dev) if i))
-            self._peak_seen = seen
-        return seen[1]
+        one's (derived from the records, so a resumed run decides as the uninterrupted one).
+        A learned matrix shapes the iterates only before that: past the peak equally valid
+        equilibrium paths part (a localized one among them), and a matrix softer than eq. 9
+        steered Newton onto another branch than the reference's — measured on the small
+        default scene at rtol_force 0.01, 4 sub-steps: 7.5x the converged members' median
+        DEM steps, one sub-step's iterates at max|∇Δu| 0.07 against the reference's ≤ 0.001
+        (docs/surrogate.md)."""
+        dev = [abs(r.nominal_axial_stress - r.pressure) for r in self.records]
+        return any(d < top for d, top in zip(dev[1:], accumulate(dev, max)))
 
     def _solve(self, K, rhs) -> np.ndarray:
         o = self.opt
