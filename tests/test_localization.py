@@ -362,6 +362,14 @@ def test_tiny_run_to_a_record_and_a_report_section(tmp_path, packing_cache):
     assert "| peak σ_a | 311 kPa" in md
     assert "**CTE: diffuse failure, no band** (§4.2, Fig. 8(b)): not run" in md
     assert "localization-tiny_localization_xz.png" in md
+    # with the reference curves: the record's own element test is copied, none is run
+    logged = []
+    from studies.report.build import report
+    report([rec], tmp_path / "rep2", microstructure=False, log=logged.append)
+    assert any("the one stored in" in m for m in logged), logged
+    assert not any("to |eps_a|" in m for m in logged), logged
+    assert (tmp_path / "rep2" / "rve_reference" / "ctc" / "rve_test.nc").read_bytes() == \
+        (rec / "rve_reference" / "ctc" / "rve_test.nc").read_bytes()
 
 
 RECORDS = Path(__file__).parents[1] / "studies" / "localization" / "records"

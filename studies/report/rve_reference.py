@@ -4,7 +4,8 @@ For each distinct [rve] packing and loading among the runs, the element test of
 ``studies/report/rve_test.py`` (same confining pressure and DEM steps per unit strain) to the
 runs' largest final |ε_a|, written to ``OUT/rve_reference/<path>/`` (``rve_test.nc``,
 ``reference.json`` = what it was made for). A folder whose ``reference.json`` matches is
-reused, so a second report runs no DEM. ``femxdem report`` reads these folders
+reused, so a second report runs no DEM; so is one a run folder holds in its own
+``rve_reference/`` (a localization record's), copied. ``femxdem report`` reads these folders
 (:func:`read_reference`) and calls :func:`make_references` only when asked (its default;
 ``--no-rve-reference`` skips both).
 
@@ -57,6 +58,16 @@ def _cached(folder: Path, key: dict) -> bool:
         and json.loads(meta.read_text()) == key
 
 
+def _stored_with(runs, key: dict) -> Path | None:
+    """The element test with exactly ``key`` that a run folder holds in its own
+    ``rve_reference/`` (a localization record does), or None."""
+    for run in runs:
+        for meta in sorted((Path(run.dir) / FOLDER).glob("*/reference.json")):
+            if _cached(meta.parent, key):
+                return meta.parent
+    return None
+
+
 def make_references(runs, out, log=print) -> list[tuple[Path, bool]]:
     """Run (or find) the reference of every :func:`wanted_references` under
     ``out/rve_reference/``: [(folder, cached)]. The first of a loading is ``<path>``, others
@@ -73,8 +84,16 @@ def make_references(runs, out, log=print) -> list[tuple[Path, bool]]:
         used.add(name)
         folder = Path(out) / FOLDER / name
         cached = _cached(folder, key)
+        stored = None if cached else _stored_with(runs, key)
         if cached:
             log(f"pure-RVE reference {key['path'].upper()}: cached in {folder}")
+        elif stored is not None:
+            # a record carries the element test it was measured with: the same key is the
+            # same DEM run, so it is copied rather than run again
+            log(f"pure-RVE reference {key['path'].upper()}: the one stored in {stored}")
+            shutil.rmtree(folder, ignore_errors=True)
+            shutil.copytree(stored, folder)
+            cached = True
         else:
             log(f"pure-RVE reference {key['path'].upper()} to |eps_a| = {key['strain']:.4g} "
                 f"({run.scene.rve.particles} particles) -> {folder}")
