@@ -66,6 +66,29 @@ def test_band_width_within_one_element(mesh, width_el):
         assert b["width_el"] == pytest.approx(width_el / factor, abs=1.0), name
 
 
+@pytest.mark.parametrize("width_el", [1.0, 1.5, 2.5])
+def test_the_profile_width_reads_the_band_not_the_selection(mesh, width_el):
+    """The FWHM across the band: a top hat of width w gives w (3D, within h/8), a Gaussian
+    of the same nominal width 2.35 σ = 0.94 w (within h/4); each arm of an X its own width
+    (within h/3). The selection's width (top-20 % points) stays near one element whatever
+    the band's, which is why it is not the band's width."""
+    from studies.localization.measure import band_3d, measure_field
+    xyz, lo, hi, h = mesh
+    n = unit(55.0, 20.0)
+    hat = band_3d(xyz, band_field(xyz, n, width_el * H, (lo + hi) / 2, "hat"), None, "ctc", H)
+    assert hat["fwhm_el"] == pytest.approx(width_el, abs=0.125)
+    gauss = band_3d(xyz, band_field(xyz, n, width_el * H, (lo + hi) / 2), None, "ctc", H)
+    assert gauss["fwhm_el"] == pytest.approx(0.94 * width_el, abs=0.25)
+    assert hat["width_el"] < 1.0
+    x = np.maximum(band_field(xyz, unit(50, 0), width_el * H, (lo + hi) / 2, "hat"),
+                   band_field(xyz, unit(50, 180), width_el * H, (lo + hi) / 2, "hat"))
+    m = measure_field(xyz, xyz, x, None, "pbc", lo, hi, h)
+    assert m["conjugate"]["conjugate"]
+    for arm in m["conjugate"]["planes"]:
+        assert arm["fwhm_el"] == pytest.approx(width_el, abs=0.33)
+        assert arm["angle"] == pytest.approx(50.0, abs=2.0)
+
+
 def test_slabs_take_the_gauss_layer_beside_each_plane(mesh):
     from studies.localization.measure import slab
     xyz, lo, hi, h = mesh

@@ -69,9 +69,14 @@ def plane_figure(run, name: str, measured: dict | None, out: Path) -> Path | Non
         ax.set_title(title, fontsize=9)
         colorbar(fig, m, ax, label)
     what = ""
-    if measured is not None and np.isfinite(measured.get("angle", np.nan)):
-        what = (f"; band {measured['angle']:.0f}° to the minor stress direction, width "
-                f"{measured['width_el']:.1f} h" + (" (diffuse)" if measured["diffuse"] else ""))
+    pair = (measured or {}).get("conjugate") or {}
+    if pair.get("conjugate"):
+        p1, p2 = pair["planes"]
+        what = (f"; conjugate bands {p1['angle']:.0f}° and {p2['angle']:.0f}° to the minor "
+                f"stress direction, widths (FWHM) {p1['fwhm_el']:.1f} and {p2['fwhm_el']:.1f} h")
+    elif measured is not None and np.isfinite(measured.get("angle", np.nan)):
+        what = (f"; band {measured['angle']:.0f}° to the minor stress direction, width (FWHM) "
+                f"{measured['fwhm_el']:.1f} h" + (" (diffuse)" if measured["diffuse"] else ""))
     fig.suptitle(f"{run.label}: {PLANE_LABEL[name]}\nstep {int(run.out_steps[-1])}, ε_a = "
                  f"{100 * run.output_strain()[-1]:.2f} %{what}", fontsize=9)
     save(fig, out)
@@ -79,15 +84,20 @@ def plane_figure(run, name: str, measured: dict | None, out: Path) -> Path | Non
 
 
 def _trace(ax, m: dict, s, z):
-    """The fitted band trace: through its centre, along the line."""
-    if not np.isfinite(m.get("dip", np.nan)):
+    """The fitted band trace through its centre along the line; of a conjugate pair (an X,
+    whose one-line fit is no band's) both bands' traces."""
+    pair = m.get("conjugate") or {}
+    if pair.get("conjugate"):
+        lines = [(p["normal"], p["centre"]) for p in pair["planes"]]
+    elif np.isfinite(m.get("dip", np.nan)):
+        lines = [(m["normal_sz"], m["centre_sz"])]
+    else:
         return
-    ns, nz = m["normal_sz"]
-    cs, cz = (1e3 * v for v in m["centre_sz"])
-    t = np.array([nz, -ns])
     span = max(np.ptp(s), np.ptp(z))
-    line = np.array([cs, cz]) + np.outer(np.linspace(-span, span, 2), t)
-    ax.plot(line[:, 0], line[:, 1], "k--", lw=1.2)
+    for (ns, nz), centre in lines:
+        cs, cz = (1e3 * v for v in centre)
+        line = np.array([cs, cz]) + np.outer(np.linspace(-span, span, 2), np.array([nz, -ns]))
+        ax.plot(line[:, 0], line[:, 1], "k--", lw=1.2)
     ax.set_xlim(s.min() - 1, s.max() + 1)
     ax.set_ylim(z.min() - 1, z.max() + 1)
 

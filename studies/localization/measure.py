@@ -106,6 +106,47 @@ def thickness_variance(xyz, eps_q, fit) -> float:
     return float((w * d * d).sum() / w.sum())
 
 
+PROFILE_BIN = 0.25      # of an element size h: the bins of |d| of the ε_q profile
+PROFILE_REACH = 3.0     # h: a profile still above its half level there is "wider than 6 h"
+
+
+def profile_width(X, eps_q, centre, normal, h: float, others=()) -> float:
+    """The band's full width at half maximum across it (m): the mean ε_q in bins of the
+    distance |d| to the plane (``centre``, ``normal``) of all points ``X`` (n, d), from the
+    peak within h/2 of the plane down to the profile's floor (its lowest bin within
+    ``PROFILE_REACH`` h); linearly between bin centres. Points
+    nearer another band's plane (``others``: (centre, normal) pairs, the other arm of an X)
+    are left out. Unlike the selection's width (√(12 λ) of the top-20 % points, bounded by
+    the selection itself) it reads the field around the band: a top hat of width w gives w,
+    a Gaussian of standard deviation σ 2.35 σ. NaN when the profile does not fall to its
+    half level within ``PROFILE_REACH`` h."""
+    X, e = np.asarray(X, float), np.asarray(eps_q, float)
+    d = np.abs((X - np.asarray(centre, float)) @ np.asarray(normal, float))
+    keep = np.ones(len(X), bool)
+    for c, n in others:
+        keep &= d <= np.abs((X - np.asarray(c, float)) @ np.asarray(n, float))
+    d, e = d[keep], e[keep]
+    edges = np.arange(0.0, PROFILE_REACH + 1e-9, PROFILE_BIN) * h
+    idx = np.digitize(d, edges) - 1
+    mids, means = [], []
+    for k in range(len(edges) - 1):
+        m = idx == k
+        if m.any():
+            mids.append(0.5 * (edges[k] + edges[k + 1]))
+            means.append(float(e[m].mean()))
+    if len(means) < 2:
+        return float("nan")
+    # the peak within half an element of the plane (a fit a little off the ridge), the
+    # floor the profile's lowest bin: a band holding most points leaves no median outside it
+    top = int(np.argmax(means[:2]))
+    half = 0.5 * (means[top] + min(means))
+    for k in range(top + 1, len(means)):
+        if means[k] < half:
+            f = (means[k - 1] - half) / (means[k - 1] - means[k])
+            return 2.0 * (mids[k - 1] + f * (mids[k] - mids[k - 1]))
+    return float("nan")
+
+
 def fit_line(s, z, eps_q, test: str, points: int | None = None) -> dict:
     """The band's trace on a plane: fit_band's selection (top-20 % ε_q, or the ``points``
     highest) and diffuse verdict, a line through their ε_q-weighted centre along their
@@ -174,6 +215,7 @@ def _quantities(e, ev, h):
 def _finish(m: dict, h: float) -> dict:
     m["width_el"] = m["width"] / h
     m["width_el_step"] = m["width_step"] / h
+    m["fwhm_el"] = m["fwhm"] / h
     return m
 
 
@@ -192,7 +234,9 @@ def plane_band(sl: dict, e, ev, test: str, h: float) -> dict:
                 "threshold": f["threshold"], "n_slab": len(sl["ids"]),
                 "normal_sz": [float(f["normal"][0]), float(f["normal"][2])],
                 "centre_sz": [float(f["centre"][0]), float(f["centre"][2])],
-                "selected_ids": [int(i) for i in sl["ids"][f["selected"]]]}
+                "selected_ids": [int(i) for i in sl["ids"][f["selected"]]],
+                "fwhm": profile_width(_embedded(sl["s"], sl["z"]), e_s, f["centre"],
+                                      f["normal"], h)}
     return _finish(_resolved(fit_n, e_s, len(e_s), extra, _quantities(e_s, ev_s, h)), h)
 
 
@@ -216,7 +260,8 @@ def band_3d(xyz, e, ev, test: str, h: float) -> dict:
                 "max_over_median": f["max_over_median"], "n_points": f["n_points"],
                 "threshold": f["threshold"], "normal": [float(x) for x in f["normal"]],
                 "centre": [float(x) for x in f["centre"]],
-                "minor_direction": [float(x) for x in f["minor_direction"]]}
+                "minor_direction": [float(x) for x in f["minor_direction"]],
+                "fwhm": profile_width(xyz, e, f["centre"], f["normal"], h)}
     out = _resolved(fit_n, e, len(e), extra, q)
     # band_geometry is the reference of the angle and width and their resolution
     out.update({"angle": geo["angle"], "angle_step": geo["angle_step"],
@@ -260,6 +305,9 @@ def two_planes(X, w, normals, iters: int = 30) -> dict:
         out.append({"normal": [float(x) for x in n], "centre": [float(x) for x in c],
                     "share": float(w[m].sum() / w.sum()), "points": int(m.sum()),
                     "planarity": float(lam[0] / lam[1]) if lam[1] > 0 else 1.0,
+                    # each band's own thickness (width_variance's rule on its points): the
+                    # one-plane width of an X is the X's spread, no band's
+                    "width": float(math.sqrt(12.0 * lam[0])),
                     "dip": float(np.degrees(np.arccos(np.clip(abs(n[-1]), 0, 1))))})
     return {"planes": out, "residual": res, "labels": lab}
 
@@ -331,17 +379,27 @@ def measure_field(xyz, xyz0, e, ev, test: str, lo, hi, edges) -> dict:
     the 3D conjugate-pair check."""
     e = np.asarray(e, float)
     h = float(np.prod(edges) ** (1 / 3))
-    planes = {}
+    planes, slabs = {}, {}
     for name in PLANES:
-        sl = slab(name, xyz0, xyz, lo, hi, edges)
+        sl = slabs[name] = slab(name, xyz0, xyz, lo, hi, edges)
         if len(sl["ids"]) < 4:
             planes[name] = None
             continue
         planes[name] = plane_band(sl, e, ev, test, h)
         planes[name]["conjugate"] = conjugate_bands(np.stack([sl["s"], sl["z"]], axis=1),
                                                     e[sl["ids"]], test)
+    pair = conjugate_bands(xyz, e, test)
+    for c, X, vals in [(pair, xyz, e)] + [
+            (b["conjugate"], np.stack([sl_["s"], sl_["z"]], axis=1), e[sl_["ids"]])
+            for b, sl_ in ((planes[n], slabs[n]) for n in PLANES) if b is not None]:
+        for k, band in enumerate(c["planes"]):
+            band["width_el"] = band["width"] / h
+            other = c["planes"][1 - k]
+            band["fwhm"] = profile_width(X, vals, band["centre"], band["normal"], h,
+                                         others=[(other["centre"], other["normal"])])
+            band["fwhm_el"] = band["fwhm"] / h
     return _jsonable({"element_size": h, "band": band_3d(xyz, e, ev, test, h),
-                      "planes": planes, "conjugate": conjugate_bands(xyz, e, test)})
+                      "planes": planes, "conjugate": pair})
 
 
 def measure_run(run) -> dict | None:

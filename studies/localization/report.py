@@ -92,18 +92,23 @@ def angle_table(items) -> list[str]:
             th_cells = [deg(th[k]) if th else "not measured" for k, _ in THEORIES]
             c = m["conjugate"] if name == "3d" else b.get("conjugate") or {}
             measured = deg(b["angle"], b["angle_step"])
+            width = (f"{num(b.get('fwhm_el'), None, 2)} (selection "
+                     f"{num(b['width_el'], b['width_el_step'], 2)})")
             if c.get("conjugate"):   # an X: each plane's angle; one plane fits their mean
                 p1, p2 = c["planes"]
                 measured = (f"{p1['angle']:.1f}° and {p2['angle']:.1f}° (conjugate pair; "
                             f"one plane: {measured})")
+                width = (f"{num(p1.get('fwhm_el'), None, 2)} and "
+                         f"{num(p2.get('fwhm_el'), None, 2)} (each band; selection "
+                         f"{p1['width_el']:.2f} and {p2['width_el']:.2f}; one plane: {width})")
             verdict = "diffuse" if b["diffuse"] else \
                 "conjugate bands" if c.get("conjugate") else "band"
             rows.append((label, PLANE_SHORT[name], measured,
-                         *th_cells, num(b["width_el"], b["width_el_step"], 2),
+                         *th_cells, width,
                          num(b["eps_q_in"], b["eps_q_in_step"]),
                          num(b["eps_q_out"], b["eps_q_out_step"]), verdict))
     return _md_table(("run", "plane", "measured θ ± resolution", *[t for _, t in THEORIES],
-                      "width (h) ± resolution", "ε_q in band", "ε_q outside", "verdict"), rows)
+                      "width (h): FWHM (selection ± resolution)", "ε_q in band", "ε_q outside", "verdict"), rows)
 
 
 def theory_lines(items) -> list[str]:
@@ -173,6 +178,21 @@ def estimator_lines(items) -> list[str]:
             *_md_table(("mesh", *[PLANE_SHORT[k] for k in (*PLANES, "3d")]), rows), ""]
 
 
+def _band_size(m: dict) -> str:
+    """The 3D band's angle and width, in mm and element sizes h: of a conjugate pair each
+    band's (its one-plane fit is the X's spread)."""
+    c, b = m["conjugate"], m["band"]
+    if c.get("conjugate"):
+        h = m["element_size"]
+        return ("conjugate bands at 3D θ " + " and ".join(f"{p['angle']:.1f}°" for p in c["planes"])
+                + ", widths (FWHM) " + " and ".join(
+                    f"{num(1e3 * p.get('fwhm', math.nan), None, 1)} mm "
+                    f"({num(p.get('fwhm_el'), None, 2)} h)" for p in c["planes"])
+                + f" (h = {1e3 * h:.1f} mm)")
+    return (f"3D θ {deg(b['angle'], b['angle_step'])}, width (FWHM) "
+            f"{num(1e3 * b.get('fwhm', math.nan), None, 1)} mm ({num(b.get('fwhm_el'), None, 2)} h)")
+
+
 def mesh_lines(items) -> list[str]:
     """The same loading at several meshes (the 2 × 2 × 4 twins): the band side by side."""
     groups: dict = {}
@@ -184,11 +204,9 @@ def mesh_lines(items) -> list[str]:
             continue
         g.sort(key=lambda x: int(np.prod(x[1]["elements"])))
         out.append(f"- {test.upper()}{', weak row' if weak else ''}: " + "; ".join(
-            f"{'×'.join(map(str, m['elements']))} ({label}): 3D θ "
-            f"{deg(m['band']['angle'], m['band']['angle_step'])}, width "
-            f"{num(1e3 * m['band']['width'], None, 1)} mm "
-            f"({num(m['band']['width_el'], None, 2)} h), max ε_q {m['eps_q']['max']:.3f}, "
-            f"peak σ_a {kpa(m['curve']['peak'])}" for label, m in g) + ".")
+            f"{'×'.join(map(str, m['elements']))} ({label}): {_band_size(m)}, max ε_q "
+            f"{m['eps_q']['max']:.3f}, peak σ_a {kpa(m['curve']['peak'])}"
+            for label, m in g) + ".")
     if not out:
         return []
     return ["Mesh dependence (a band whose width follows the element size, not a length, "
@@ -269,7 +287,9 @@ def finding_conjugate(items) -> str:
     return (f"- {name}: {'holds' if c['conjugate'] else 'does not hold'}: two planes fitted "
             f"to the top-20 % ε_q points dip {p1['dip']:.0f}° and {p2['dip']:.0f}° (shares "
             f"{100 * p1['share']:.0f} / {100 * p2['share']:.0f} % of the band's ε_q, "
-            f"planarity {p1['planarity']:.2f} / {p2['planarity']:.2f}), residual "
+            f"planarity {p1['planarity']:.2f} / {p2['planarity']:.2f}, widths (FWHM) "
+            f"{num(p1.get('fwhm_el'), None, 2)} / {num(p2.get('fwhm_el'), None, 2)} h), "
+            f"residual "
             f"{c['residual_two']:.3g} m² against one plane's {c['residual_one']:.3g} m²"
             + ("" if c["conjugate"] else f"; fails: {c['why']}") + f" ({pbc[0]}).")
 
@@ -299,8 +319,12 @@ METHOD = (
     "layer of it (the x–z plane: the y = 0 face's Gauss layer; y–z: the x = 0 face's; the "
     "vertical diagonal plane through (0, 0) and (l_x, l_y): ±h/2), a line fitted in-plane the "
     "same way. θ is the angle to the minor principal stress direction (horizontal in CTC and "
-    "PBC, vertical in CTE); the width √(12 λ), λ the ε_q-weighted variance of the band points' "
-    "distance to the plane, in element sizes h; ε_q in band / outside: the mean at the band "
+    "PBC, vertical in CTE); the width, in element sizes h, is the full width at half maximum "
+    "of the ε_q profile across the band (the mean ε_q in bins of h/4 of the distance to the "
+    "plane, from the peak to the profile's floor; of an X each arm's, from the points nearer "
+    "its plane), beside the selection's √(12 λ) (λ the ε_q-weighted variance of the band "
+    "points' distance to the plane: bounded by the top-20 % selection itself, so near one "
+    "element whatever the band); ε_q in band / outside: the mean at the band "
     "points / the rest. ± is the fit's resolution: half the change of each quantity when the "
     "band has one Gauss point more and one fewer (studies.ensemble.band_geometry); the "
     "estimator's own error on the mesh is larger (below: the PCA of a band clipped by the "
