@@ -365,10 +365,12 @@ def test_tiny_run_to_a_record_and_a_report_section(tmp_path, packing_cache):
     assert {"scene.toml", "summary.json", "run.json", "results.nc", "localization.json",
             "figures/localization_xz.png", "figures/localization_yz.png",
             "figures/localization_diagonal.png", "figures/stress_strain.png",
+            "figures/localization_history.png",
             "rve_reference/ctc/rve_test.nc"} <= names
     assert not any(n.startswith("checkpoint") or n.endswith((".vtu", ".h5")) for n in names)
     m = json.loads((rec / "localization.json").read_text())
     assert set(m["planes"]) == {"xz", "yz", "diagonal"} and m["theory"]["phi"] > 10
+    assert [r["step"] for r in m["history"]] == [1, 2]   # every output step but the initial
     # the same command again: the finished run is kept, nothing runs again
     again = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, timeout=900)
     assert again.returncode == 0 and "finished, kept" in again.stdout

@@ -115,3 +115,43 @@ def plane_figures(run, measured: dict, folder: Path, prefix: str = "") -> list[P
     return made
 
 
+
+
+def history_figure(label: str, history: list[dict], theory: dict | None, out: Path) -> Path | None:
+    """The band at every output step: its angle (each arm of an X) against the theories, its
+    width (FWHM, element sizes) and ε_q in and out of it, against ε_a."""
+    if len(history) < 2:
+        return None
+    ea = np.array([100 * abs(r["axial_strain"]) for r in history])
+    fig, (a1, a2, a3) = figure(3, width=3.6, height=3.4)
+    # a diffuse field has no band: its fitted plane is drawn as nothing
+    one = np.array([np.nan if r["conjugate"] or r["diffuse"] else r["angle"] for r in history])
+    a1.plot(ea, one, "ko-", ms=3, label="one band")
+    for i, style in enumerate(("s-", "^-")):
+        arm = np.array([r["conjugate"][i]["angle"] if r["conjugate"] else np.nan
+                        for r in history])
+        a1.plot(ea, arm, style, ms=3, label=f"conjugate arm {i + 1}")
+    if theory:
+        from .theory import THEORIES
+        for (key, name), ls in zip(THEORIES, (":", "--", "-.")):
+            a1.axhline(theory[key], color="grey", ls=ls, lw=1, label=name.split(" ")[0])
+    a1.set_xlabel("ε_a (%)")
+    a1.set_ylabel("θ to the minor stress direction (°)")
+    a1.legend(fontsize=6)
+    a2.plot(ea, [np.nan if r["conjugate"] or r["diffuse"] else r["fwhm_el"] for r in history],
+             "ko-", ms=3, label="one band")
+    for i, style in enumerate(("s-", "^-")):
+        a2.plot(ea, [r["conjugate"][i]["fwhm_el"] if r["conjugate"] else np.nan
+                     for r in history], style, ms=3, label=f"arm {i + 1}")
+    a2.set_ylim(bottom=0)
+    a2.set_xlabel("ε_a (%)")
+    a2.set_ylabel("band width, FWHM (element sizes h)")
+    a2.legend(fontsize=6)
+    a3.plot(ea, [r["eps_q_in"] for r in history], "ro-", ms=3, label="in the band")
+    a3.plot(ea, [r["eps_q_out"] for r in history], "bo-", ms=3, label="outside")
+    a3.set_xlabel("ε_a (%)")
+    a3.set_ylabel("mean ε_q (-)")
+    a3.legend(fontsize=6)
+    fig.suptitle(f"{label}: the band at every output step", fontsize=9)
+    save(fig, out)
+    return Path(out)

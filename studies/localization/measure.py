@@ -18,6 +18,11 @@ the normal the least one; its angle to the in-plane minor principal stress direc
 (horizontal for CTC and PBC, vertical for CTE, as :func:`fit_band`), its width as above, and
 the same one-point-more-or-fewer resolution.
 
+The width reported is the full width at half maximum of the ε_q profile across the band
+(:func:`profile_width`); the selection's √(12 λ) is kept beside it, but the top-20 %
+selection bounds it (near one element whatever the band). :func:`band_history` measures the
+band at every output step, not only the last.
+
 Beside the angle and width: the mean ε_q (and ε_v) inside the band (the selected points) and
 outside (the rest), with the same resolution; widths in element sizes h (the mean element
 edge of the mesh). Conjugate bands (an X, as in the paper's plane strain) are looked for by
@@ -431,6 +436,37 @@ def measure_run(run) -> dict | None:
         "step": int(run.out_steps[-1]), "axial_strain": float(run.output_strain()[-1]),
         "completed": run.completed, "curve": curve_measures(run),
         "eps_q": eps_q_stats(e, xyz), **fields, "points": points})
+
+
+def band_history(run) -> list[dict]:
+    """The band at every output step of ``run``: ε_a, the 3D band's angle and FWHM (each
+    arm's, when the band points are a conjugate pair), ε_q max/median and in/out of the band.
+    How the band forms and settles (the paper measures it at the end only)."""
+    if run.field("eps_q") is None:
+        return []
+    nodes = run.spec.nodes
+    xyz0, edges = reference_gauss_xyz(run), element_edges(run)
+    h = float(np.prod(edges) ** (1 / 3))
+    rows = []
+    for k, (step, ea) in enumerate(zip(run.out_steps, run.output_strain())):
+        e = np.asarray(run.field("eps_q", k), float)
+        if not np.any(e > 0):   # the initial state: no deformation, no band
+            continue
+        xyz = run.gauss_xyz(k)
+        b = band_3d(xyz, e, None, run.test, h)
+        c = conjugate_bands(xyz, e, run.test)
+        arms = []
+        if c["conjugate"]:
+            for i, arm in enumerate(c["planes"]):
+                other = c["planes"][1 - i]
+                arms.append({"angle": arm["angle"], "fwhm_el": profile_width(
+                    xyz, e, arm["centre"], arm["normal"], h,
+                    others=[(other["centre"], other["normal"])]) / h})
+        rows.append({"step": int(step), "axial_strain": float(ea), "angle": b["angle"],
+                     "fwhm_el": b["fwhm_el"], "diffuse": b["diffuse"],
+                     "max_over_median": b["max_over_median"], "eps_q_in": b["eps_q_in"],
+                     "eps_q_out": b["eps_q_out"], "conjugate": arms})
+    return _jsonable(rows)
 
 
 def _jsonable(d):

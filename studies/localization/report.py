@@ -358,8 +358,8 @@ def localization_section(reports, out, figdir, log=print) -> list[str]:
     each run measured (:func:`studies.localization.measure.measure_run`), its plane contours
     drawn into ``figdir``, the theories from the element tests in ``out/rve_reference`` or
     the run's own folder."""
-    from .figures import plane_figures
-    from .measure import measure_run
+    from .figures import history_figure, plane_figures
+    from .measure import band_history, measure_run
     out, figdir = Path(out), Path(figdir)
     items, figures = [], []
     for rr in reports:
@@ -375,4 +375,9 @@ def localization_section(reports, out, figdir, log=print) -> list[str]:
             plane = p.stem.rsplit("_", 1)[-1]
             figures.append((f"{run.label}: ε_q, void ratio and mean particle rotation on the "
                             f"{PLANE_LABEL[plane]} (Figs. 8–11)", p.relative_to(out)))
+        hist = history_figure(run.label, band_history(run), th,
+                              figdir / f"{run.slug}_localization_history.png")
+        if hist is not None:
+            figures.append((f"{run.label}: the band's angle, width and ε_q contrast at every "
+                            "output step", hist.relative_to(out)))
     return section_lines(items, figures)

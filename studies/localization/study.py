@@ -60,8 +60,8 @@ def analyse(folder, log=print, element_test: bool = True) -> dict:
     contours (``figures/localization_*.png``) written into the folder."""
     from studies.report.runs import assign_slugs, load_run
     from studies.report.rve_reference import make_references
-    from .figures import plane_figures
-    from .measure import measure_run
+    from .figures import history_figure, plane_figures
+    from .measure import band_history, measure_run
     from .report import section_lines
     from .theory import angles_from_element_test
     folder = Path(folder)
@@ -75,7 +75,11 @@ def analyse(folder, log=print, element_test: bool = True) -> dict:
         made = make_references([run], folder, log=log)
         if made:
             m["theory"] = angles_from_element_test(made[0][0])
+    m["history"] = band_history(run)
     figs = plane_figures(run, m, folder / "figures")
+    hist = history_figure(run.label, m["history"], m["theory"],
+                          folder / "figures" / "localization_history.png")
+    figs += [hist] if hist is not None else []
     (folder / "localization.json").write_text(json.dumps(m, indent=1, default=_json) + "\n")
     lines = section_lines([(run.label, m, m["theory"])],
                           [(f"{run.label}: {p.stem}", p.relative_to(folder)) for p in figs])
