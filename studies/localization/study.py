@@ -54,16 +54,16 @@ def projection_lines(scene_path, speed: float | None = None, log=print) -> list[
 
 
 def analyse(folder, log=print, element_test: bool = True) -> dict:
-    """The finished run in ``folder`` measured: its band (3D and the three planes) and the
-    theories from the element test of its packing and path (made, or found cached, in
-    ``folder/rve_reference``); ``localization.json``, ``localization.md`` and the plane
-    contours (``figures/localization_*.png``) written into the folder."""
+    """The run in ``folder`` measured at its last output step: its band (3D and the three
+    planes) and the theories from the element test of its packing and path (found in
+    ``folder/rve_reference``, or made there); ``localization.json``, ``localization.md``
+    and the plane contours (``figures/localization_*.png``) written into the folder."""
     from studies.report.runs import assign_slugs, load_run
     from studies.report.rve_reference import make_references
     from .figures import history_figure, plane_figures
     from .measure import band_history, measure_run
     from .report import section_lines
-    from .theory import angles_from_element_test
+    from .theory import angles_from_element_test, element_test_for
     folder = Path(folder)
     run = load_run(folder)
     assign_slugs([run])
@@ -72,9 +72,15 @@ def analyse(folder, log=print, element_test: bool = True) -> dict:
         raise UserError(f"{folder}: the run stored no ε_q field", "add eps_q to outputs.fields")
     m["theory"] = None
     if element_test:
-        made = make_references([run], folder, log=log)
-        if made:
-            m["theory"] = angles_from_element_test(made[0][0])
+        # an element test of the same packing and path the folder holds already serves at
+        # any strain (a run measured before its end keeps its record's test to the full
+        # strain); else the report's step makes (or finds) the one of the run's strain
+        found = element_test_for(run, [folder / "rve_reference"])
+        if found is None:
+            made = make_references([run], folder, log=log)
+            found = made[0][0] if made else None
+        if found is not None:
+            m["theory"] = angles_from_element_test(found)
     m["history"] = band_history(run)
     figs = plane_figures(run, m, folder / "figures")
     hist = history_figure(run.label, m["history"], m["theory"],
