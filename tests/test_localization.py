@@ -87,6 +87,11 @@ def test_the_profile_width_reads_the_band_not_the_selection(mesh, width_el):
     for arm in m["conjugate"]["planes"]:
         assert arm["fwhm_el"] == pytest.approx(width_el, abs=0.33)
         assert arm["angle"] == pytest.approx(50.0, abs=2.0)
+    # the y–z face cuts both arms (planes containing y) along two horizontal traces
+    yz = m["planes"]["yz"]["conjugate"]
+    assert yz["parallel"] and not yz["conjugate"]
+    assert all(t["angle"] < 5.0 for t in yz["parallel_planes"])
+    assert not m["planes"]["xz"]["conjugate"]["parallel"]
 
 
 def test_slabs_take_the_gauss_layer_beside_each_plane(mesh):

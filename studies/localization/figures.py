@@ -74,6 +74,10 @@ def plane_figure(run, name: str, measured: dict | None, out: Path) -> Path | Non
         p1, p2 = pair["planes"]
         what = (f"; conjugate bands {p1['angle']:.0f}° and {p2['angle']:.0f}° to the minor "
                 f"stress direction, widths (FWHM) {p1['fwhm_el']:.1f} and {p2['fwhm_el']:.1f} h")
+    elif pair.get("parallel"):
+        p1, p2 = pair["parallel_planes"]
+        what = (f"; two parallel traces {p1['angle']:.0f}° and {p2['angle']:.0f}° to the minor "
+                f"stress direction, widths (FWHM) {p1['fwhm_el']:.1f} and {p2['fwhm_el']:.1f} h")
     elif measured is not None and np.isfinite(measured.get("angle", np.nan)):
         what = (f"; band {measured['angle']:.0f}° to the minor stress direction, width (FWHM) "
                 f"{measured['fwhm_el']:.1f} h" + (" (diffuse)" if measured["diffuse"] else ""))
@@ -89,6 +93,8 @@ def _trace(ax, m: dict, s, z):
     pair = m.get("conjugate") or {}
     if pair.get("conjugate"):
         lines = [(p["normal"], p["centre"]) for p in pair["planes"]]
+    elif pair.get("parallel"):
+        lines = [(p["normal"], p["centre"]) for p in pair["parallel_planes"]]
     elif np.isfinite(m.get("dip", np.nan)):
         lines = [(m["normal_sz"], m["centre_sz"])]
     else:

@@ -275,14 +275,15 @@ def band_3d(xyz, e, ev, test: str, h: float) -> dict:
 
 
 # -------------------------------------------------------------------- conjugate bands
-def two_planes(X, w, normals, iters: int = 30) -> dict:
+def two_planes(X, w, normals, iters: int = 30, centres=None) -> dict:
     """Two planes (lines in 2D) fitted to points ``X`` (n, d) with weights ``w``: each point
     to the nearer plane, each plane through its points' weighted centre along their least
     principal axis, from the starting ``normals``; the weighted mean squared distance to the
     nearer plane (``residual``), per plane its normal, share of the weight and planarity."""
     X, w = np.asarray(X, float), np.asarray(w, float)
     c0 = (w[:, None] * X).sum(0) / w.sum()
-    planes = [(c0, np.asarray(n, float) / np.linalg.norm(n)) for n in normals]
+    centres = [c0, c0] if centres is None else [np.asarray(c, float) for c in centres]
+    planes = [(c, np.asarray(n, float) / np.linalg.norm(n)) for c, n in zip(centres, normals)]
     lab = np.zeros(len(X), int)
     for _ in range(iters):
         dist = np.stack([np.abs((X - c) @ n) for c, n in planes], axis=1)
@@ -356,10 +357,38 @@ def conjugate_bands(points, e, test: str) -> dict:
         checks["contain_y"] = all(abs(p["normal"][1]) <= IN_PLANE_Y for p in (p1, p2))
     for p in (p1, p2):   # each plane's angle to the minor principal stress direction
         p["angle"] = 90.0 - p["dip"] if test == "cte" else p["dip"]
-    return {"conjugate": all(checks.values()), "checks": checks,
+    par = _parallel_bands(P, w, centre, normal, one_res, test)
+    conj = all(checks.values())
+    return {"conjugate": conj, "parallel": bool(par["parallel"] and not conj),
+            "parallel_planes": par["planes"], "checks": checks,
             "why": ", ".join(k for k, v in checks.items() if not v) or "all checks pass",
             "planes": [p1, p2], "residual_two": fit["residual"], "residual_one": one_res,
             "angle": 0.5 * (p1["angle"] + p2["angle"])}
+
+
+def _parallel_bands(P, w, centre, normal, one_res: float, test: str) -> dict:
+    """Two parallel planar bands (lines) among the band points ``P``: what a face cut across
+    an X shows (PBC's y–z face, where each arm, containing y, leaves a horizontal trace), and
+    what one plane's fit joins by a line across them. Started perpendicular to the one fit's
+    line (its largest in-plane axis: the direction joining the two) at the centres of the
+    points on either side; parallel when each holds ≥ 25 % of the ε_q, both are planar,
+    their dips differ ≤ 15° and they leave ≤ 0.15 of the one plane's residual."""
+    d = P - centre
+    C = np.einsum("n,ni,nj->ij", w, d, d) / w.sum()
+    along = np.linalg.eigh(C)[1][:, -1]     # the one fit's longest axis
+    side = d @ along > 0
+    if side.sum() < 3 or (~side).sum() < 3:
+        return {"parallel": False, "planes": []}
+    cs = [(w[m, None] * P[m]).sum(0) / w[m].sum() for m in (side, ~side)]
+    fit = two_planes(P, w, [along, along], centres=cs)
+    p1, p2 = fit["planes"]
+    for p in (p1, p2):
+        p["angle"] = 90.0 - p["dip"] if test == "cte" else p["dip"]
+    ok = (min(p1["share"], p2["share"]) >= CONJUGATE_MIN_SHARE
+          and all(p["planarity"] <= PLANAR for p in (p1, p2))
+          and abs(p1["dip"] - p2["dip"]) <= CONJUGATE_DIP_DIFF
+          and fit["residual"] <= CONJUGATE_GAIN * one_res)
+    return {"parallel": bool(ok), "planes": [p1, p2], "residual": fit["residual"]}
 
 
 def band_angle(m: dict, plane: str | None = None) -> tuple[float, float, bool]:
@@ -397,12 +426,13 @@ def measure_field(xyz, xyz0, e, ev, test: str, lo, hi, edges) -> dict:
     for c, X, vals in [(pair, xyz, e)] + [
             (b["conjugate"], np.stack([sl_["s"], sl_["z"]], axis=1), e[sl_["ids"]])
             for b, sl_ in ((planes[n], slabs[n]) for n in PLANES) if b is not None]:
-        for k, band in enumerate(c["planes"]):
-            band["width_el"] = band["width"] / h
-            other = c["planes"][1 - k]
-            band["fwhm"] = profile_width(X, vals, band["centre"], band["normal"], h,
-                                         others=[(other["centre"], other["normal"])])
-            band["fwhm_el"] = band["fwhm"] / h
+        for arms in (c["planes"], c.get("parallel_planes") or []):
+            for k, band in enumerate(arms):
+                band["width_el"] = band["width"] / h
+                other = arms[1 - k]
+                band["fwhm"] = profile_width(X, vals, band["centre"], band["normal"], h,
+                                             others=[(other["centre"], other["normal"])])
+                band["fwhm_el"] = band["fwhm"] / h
     return _jsonable({"element_size": h, "band": band_3d(xyz, e, ev, test, h),
                       "planes": planes, "conjugate": pair})
 

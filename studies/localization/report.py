@@ -101,8 +101,15 @@ def angle_table(items) -> list[str]:
                 width = (f"{num(p1.get('fwhm_el'), None, 2)} and "
                          f"{num(p2.get('fwhm_el'), None, 2)} (each band; selection "
                          f"{p1['width_el']:.2f} and {p2['width_el']:.2f}; one plane: {width})")
+            elif c.get("parallel") and name != "3d":   # a face cut across an X's two arms
+                p1, p2 = c["parallel_planes"]
+                measured = (f"{p1['angle']:.1f}° and {p2['angle']:.1f}° (two parallel "
+                            f"traces; one line: {measured})")
+                width = (f"{num(p1.get('fwhm_el'), None, 2)} and "
+                         f"{num(p2.get('fwhm_el'), None, 2)} (each trace; one line: {width})")
             verdict = "diffuse" if b["diffuse"] else \
-                "conjugate bands" if c.get("conjugate") else "band"
+                "conjugate bands" if c.get("conjugate") else \
+                "two parallel traces" if c.get("parallel") and name != "3d" else "band"
             rows.append((label, PLANE_SHORT[name], measured,
                          *th_cells, width,
                          num(b["eps_q_in"], b["eps_q_in_step"]),
