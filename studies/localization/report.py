@@ -211,7 +211,8 @@ def mesh_lines(items) -> list[str]:
             continue
         g.sort(key=lambda x: int(np.prod(x[1]["elements"])))
         out.append(f"- {test.upper()}{', weak row' if weak else ''}: " + "; ".join(
-            f"{'×'.join(map(str, m['elements']))} ({label}): {_band_size(m)}, max ε_q "
+            f"{'×'.join(map(str, m['elements']))} ({label}, at ε_a = "
+            f"{100 * abs(m['axial_strain']):.2f} %): {_band_size(m)}, max ε_q "
             f"{m['eps_q']['max']:.3f}, peak σ_a {kpa(m['curve']['peak'])}"
             for label, m in g) + ".")
     if not out:
