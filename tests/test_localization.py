@@ -262,21 +262,23 @@ SCENES = sorted((REPO / "studies" / "scenes" / "localization").glob("*.toml"))
 
 def test_the_campaign_scenes_are_there():
     assert {p.stem for p in SCENES} == {"ctc", "pbc", "cte", "weak_ctc", "ctc_2x2x4",
-                                         "pbc_2x2x4"}
+                                         "pbc_2x2x4", "pbc_3x3x6"}
 
 
 @pytest.mark.parametrize("path", SCENES, ids=[p.stem for p in SCENES])
 def test_scene_loads_and_is_the_campaigns(path):
     from coupled.scene import load_scene
     sc = load_scene(path)
-    twin = path.stem.endswith("_2x2x4")
-    assert list(sc.specimen.elements) == ([2, 2, 4] if twin else [4, 4, 8])
+    mesh = {"2x2x4": [2, 2, 4], "3x3x6": [3, 3, 6]}.get(path.stem.rsplit("_", 1)[-1],
+                                                         [4, 4, 8])
+    assert list(sc.specimen.elements) == mesh
     assert sc.specimen.shape == "cube" and list(sc.specimen.size) == [0.05, 0.05, 0.1]
     assert sc.scene.name == "localization-" + path.stem.replace("_", "-")
     assert (sc.rve.particles, sc.rve.void_ratio, sc.rve.pressure, sc.rve.update) == \
         (300, 0.528, 1e5, "restore")
     assert sc.loading.test == {"ctc": "ctc", "pbc": "pbc", "cte": "cte", "weak_ctc": "ctc",
-                               "ctc_2x2x4": "ctc", "pbc_2x2x4": "pbc"}[path.stem]
+                               "ctc_2x2x4": "ctc", "pbc_2x2x4": "pbc",
+                               "pbc_3x3x6": "pbc"}[path.stem]
     assert sc.loading.platens == "rough" and sc.loading.axial_strain == 0.06
     assert sc.loading.first_step > 0 and sc.load_steps == 33
     assert max(sc.load_schedule) <= 0.06 / sc.loading.steps + 1e-12
