@@ -10,7 +10,8 @@ from pathlib import Path
 import numpy as np
 
 from coupled.figures import colorbar, figure, save
-from .measure import PLANE_LABEL, element_edges, reference_gauss_xyz, slab
+from .measure import (ARMS_LABEL, PLANE_LABEL, arms, element_edges, reference_gauss_xyz,
+                      slab)
 
 PANELS = (("eps_q", "ε_q (-)", "jet"), ("void_ratio", "void ratio e (-)", "viridis"),
           ("mean_rotation", "θ·n (rad)", "coolwarm"))
@@ -69,14 +70,10 @@ def plane_figure(run, name: str, measured: dict | None, out: Path) -> Path | Non
         ax.set_title(title, fontsize=9)
         colorbar(fig, m, ax, label)
     what = ""
-    pair = (measured or {}).get("conjugate") or {}
-    if pair.get("conjugate"):
-        p1, p2 = pair["planes"]
-        what = (f"; conjugate bands {p1['angle']:.0f}° and {p2['angle']:.0f}° to the minor "
-                f"stress direction, widths (FWHM) {p1['fwhm_el']:.1f} and {p2['fwhm_el']:.1f} h")
-    elif pair.get("parallel"):
-        p1, p2 = pair["parallel_planes"]
-        what = (f"; two parallel traces {p1['angle']:.0f}° and {p2['angle']:.0f}° to the minor "
+    kind, two = arms((measured or {}).get("conjugate") or {})
+    if kind is not None:
+        p1, p2 = two
+        what = (f"; {ARMS_LABEL[kind]} {p1['angle']:.0f}° and {p2['angle']:.0f}° to the minor "
                 f"stress direction, widths (FWHM) {p1['fwhm_el']:.1f} and {p2['fwhm_el']:.1f} h")
     elif measured is not None and np.isfinite(measured.get("angle", np.nan)):
         what = (f"; band {measured['angle']:.0f}° to the minor stress direction, width (FWHM) "
@@ -90,11 +87,9 @@ def plane_figure(run, name: str, measured: dict | None, out: Path) -> Path | Non
 def _trace(ax, m: dict, s, z):
     """The fitted band trace through its centre along the line; of a conjugate pair (an X,
     whose one-line fit is no band's) both bands' traces."""
-    pair = m.get("conjugate") or {}
-    if pair.get("conjugate"):
-        lines = [(p["normal"], p["centre"]) for p in pair["planes"]]
-    elif pair.get("parallel"):
-        lines = [(p["normal"], p["centre"]) for p in pair["parallel_planes"]]
+    _, two = arms(m.get("conjugate") or {})
+    if two:
+        lines = [(p["normal"], p["centre"]) for p in two]
     elif np.isfinite(m.get("dip", np.nan)):
         lines = [(m["normal_sz"], m["centre_sz"])]
     else:
@@ -119,8 +114,6 @@ def plane_figures(run, measured: dict, folder: Path, prefix: str = "") -> list[P
         if p is not None:
             made.append(p)
     return made
-
-
 
 
 def history_figure(label: str, history: list[dict], theory: dict | None, out: Path) -> Path | None:

@@ -355,8 +355,8 @@ def conjugate_bands(points, e, test: str) -> dict:
     }
     if X.shape[1] == 3:
         checks["contain_y"] = all(abs(p["normal"][1]) <= IN_PLANE_Y for p in (p1, p2))
-    for p in (p1, p2):   # each plane's angle to the minor principal stress direction
-        p["angle"] = 90.0 - p["dip"] if test == "cte" else p["dip"]
+    for p in (p1, p2):
+        p["angle"] = _angle_to_minor(p["dip"], test)
     par = _parallel_bands(P, w, centre, normal, one_res, test)
     conj = all(checks.values())
     return {"conjugate": conj, "parallel": bool(par["parallel"] and not conj),
@@ -364,6 +364,40 @@ def conjugate_bands(points, e, test: str) -> dict:
             "why": ", ".join(k for k, v in checks.items() if not v) or "all checks pass",
             "planes": [p1, p2], "residual_two": fit["residual"], "residual_one": one_res,
             "angle": 0.5 * (p1["angle"] + p2["angle"])}
+
+
+def _angle_to_minor(dip: float, test: str) -> float:
+    """A plane's angle to the minor principal stress direction from its dip from the
+    horizontal: the dip itself in CTC and PBC (minor horizontal), 90° − dip in CTE."""
+    return 90.0 - dip if test == "cte" else dip
+
+
+ARMS_LABEL = {"conjugate": "conjugate bands", "parallel": "two parallel traces"}
+
+
+def arms(c: dict, parallel: bool = True) -> tuple[str | None, list]:
+    """The two bands a conjugate check ``c`` found: ("conjugate", its planes) for an X,
+    ("parallel", the two parallel traces) when ``parallel`` and the check found them, else
+    (None, [])."""
+    if c.get("conjugate"):
+        return "conjugate", c["planes"]
+    if parallel and c.get("parallel"):
+        return "parallel", c["parallel_planes"]
+    return None, []
+
+
+def _arm_widths(c: dict, X, e, h: float) -> dict:
+    """Each band of the conjugate check ``c`` (both fits: the X's and the parallel one) with
+    its selection width and its FWHM (from the points ``X`` with ε_q ``e`` nearer its own
+    plane than the other's), in m and element sizes ``h``; ``c`` returned."""
+    for pair in (c["planes"], c.get("parallel_planes") or []):
+        for k, band in enumerate(pair):
+            other = pair[1 - k]
+            band["width_el"] = band["width"] / h
+            band["fwhm"] = profile_width(X, e, band["centre"], band["normal"], h,
+                                         others=[(other["centre"], other["normal"])])
+            band["fwhm_el"] = band["fwhm"] / h
+    return c
 
 
 def _parallel_bands(P, w, centre, normal, one_res: float, test: str) -> dict:
@@ -383,7 +417,7 @@ def _parallel_bands(P, w, centre, normal, one_res: float, test: str) -> dict:
     fit = two_planes(P, w, [along, along], centres=cs)
     p1, p2 = fit["planes"]
     for p in (p1, p2):
-        p["angle"] = 90.0 - p["dip"] if test == "cte" else p["dip"]
+        p["angle"] = _angle_to_minor(p["dip"], test)
     ok = (min(p1["share"], p2["share"]) >= CONJUGATE_MIN_SHARE
           and all(p["planarity"] <= PLANAR for p in (p1, p2))
           and abs(p1["dip"] - p2["dip"]) <= CONJUGATE_DIP_DIFF
@@ -413,28 +447,18 @@ def measure_field(xyz, xyz0, e, ev, test: str, lo, hi, edges) -> dict:
     the 3D conjugate-pair check."""
     e = np.asarray(e, float)
     h = float(np.prod(edges) ** (1 / 3))
-    planes, slabs = {}, {}
+    planes = {}
     for name in PLANES:
-        sl = slabs[name] = slab(name, xyz0, xyz, lo, hi, edges)
+        sl = slab(name, xyz0, xyz, lo, hi, edges)
         if len(sl["ids"]) < 4:
             planes[name] = None
             continue
+        sz, e_s = np.stack([sl["s"], sl["z"]], axis=1), e[sl["ids"]]
         planes[name] = plane_band(sl, e, ev, test, h)
-        planes[name]["conjugate"] = conjugate_bands(np.stack([sl["s"], sl["z"]], axis=1),
-                                                    e[sl["ids"]], test)
-    pair = conjugate_bands(xyz, e, test)
-    for c, X, vals in [(pair, xyz, e)] + [
-            (b["conjugate"], np.stack([sl_["s"], sl_["z"]], axis=1), e[sl_["ids"]])
-            for b, sl_ in ((planes[n], slabs[n]) for n in PLANES) if b is not None]:
-        for arms in (c["planes"], c.get("parallel_planes") or []):
-            for k, band in enumerate(arms):
-                band["width_el"] = band["width"] / h
-                other = arms[1 - k]
-                band["fwhm"] = profile_width(X, vals, band["centre"], band["normal"], h,
-                                             others=[(other["centre"], other["normal"])])
-                band["fwhm_el"] = band["fwhm"] / h
+        planes[name]["conjugate"] = _arm_widths(conjugate_bands(sz, e_s, test), sz, e_s, h)
     return _jsonable({"element_size": h, "band": band_3d(xyz, e, ev, test, h),
-                      "planes": planes, "conjugate": pair})
+                      "planes": planes,
+                      "conjugate": _arm_widths(conjugate_bands(xyz, e, test), xyz, e, h)})
 
 
 def measure_run(run) -> dict | None:
@@ -474,9 +498,7 @@ def band_history(run) -> list[dict]:
     How the band forms and settles (the paper measures it at the end only)."""
     if run.field("eps_q") is None:
         return []
-    nodes = run.spec.nodes
-    xyz0, edges = reference_gauss_xyz(run), element_edges(run)
-    h = float(np.prod(edges) ** (1 / 3))
+    h = element_size(run)
     rows = []
     for k, (step, ea) in enumerate(zip(run.out_steps, run.output_strain())):
         e = np.asarray(run.field("eps_q", k), float)
@@ -484,18 +506,12 @@ def band_history(run) -> list[dict]:
             continue
         xyz = run.gauss_xyz(k)
         b = band_3d(xyz, e, None, run.test, h)
-        c = conjugate_bands(xyz, e, run.test)
-        arms = []
-        if c["conjugate"]:
-            for i, arm in enumerate(c["planes"]):
-                other = c["planes"][1 - i]
-                arms.append({"angle": arm["angle"], "fwhm_el": profile_width(
-                    xyz, e, arm["centre"], arm["normal"], h,
-                    others=[(other["centre"], other["normal"])]) / h})
+        _, x = arms(_arm_widths(conjugate_bands(xyz, e, run.test), xyz, e, h), parallel=False)
         rows.append({"step": int(step), "axial_strain": float(ea), "angle": b["angle"],
                      "fwhm_el": b["fwhm_el"], "diffuse": b["diffuse"],
                      "max_over_median": b["max_over_median"], "eps_q_in": b["eps_q_in"],
-                     "eps_q_out": b["eps_q_out"], "conjugate": arms})
+                     "eps_q_out": b["eps_q_out"],
+                     "conjugate": [{"angle": a["angle"], "fwhm_el": a["fwhm_el"]} for a in x]})
     return _jsonable(rows)
 
 

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .measure import PLANE_LABEL, PLANES
+from .measure import ARMS_LABEL, PLANE_LABEL, PLANES, arms
 from .theory import THEORIES
 
 SECTION = "## Strain localization: shear-band orientation, width and contrast (issue 35)"
@@ -94,28 +94,30 @@ def angle_table(items) -> list[str]:
             measured = deg(b["angle"], b["angle_step"])
             width = (f"{num(b.get('fwhm_el'), None, 2)} (selection "
                      f"{num(b['width_el'], b['width_el_step'], 2)})")
-            if c.get("conjugate"):   # an X: each plane's angle; one plane fits their mean
-                p1, p2 = c["planes"]
+            # an X: each plane's angle, one plane fits their mean; a face cut across an X's
+            # arms (parallel traces, on a plane only): each trace's
+            kind, two = arms(c, parallel=name != "3d")
+            if kind == "conjugate":
+                p1, p2 = two
                 measured = (f"{p1['angle']:.1f}° and {p2['angle']:.1f}° (conjugate pair; "
                             f"one plane: {measured})")
                 width = (f"{num(p1.get('fwhm_el'), None, 2)} and "
                          f"{num(p2.get('fwhm_el'), None, 2)} (each band; selection "
                          f"{p1['width_el']:.2f} and {p2['width_el']:.2f}; one plane: {width})")
-            elif c.get("parallel") and name != "3d":   # a face cut across an X's two arms
-                p1, p2 = c["parallel_planes"]
+            elif kind == "parallel":
+                p1, p2 = two
                 measured = (f"{p1['angle']:.1f}° and {p2['angle']:.1f}° (two parallel "
                             f"traces; one line: {measured})")
                 width = (f"{num(p1.get('fwhm_el'), None, 2)} and "
                          f"{num(p2.get('fwhm_el'), None, 2)} (each trace; one line: {width})")
-            verdict = "diffuse" if b["diffuse"] else \
-                "conjugate bands" if c.get("conjugate") else \
-                "two parallel traces" if c.get("parallel") and name != "3d" else "band"
+            verdict = "diffuse" if b["diffuse"] else ARMS_LABEL.get(kind, "band")
             rows.append((label, PLANE_SHORT[name], measured,
                          *th_cells, width,
                          num(b["eps_q_in"], b["eps_q_in_step"]),
                          num(b["eps_q_out"], b["eps_q_out_step"]), verdict))
     return _md_table(("run", "plane", "measured θ ± resolution", *[t for _, t in THEORIES],
-                      "width (h): FWHM (selection ± resolution)", "ε_q in band", "ε_q outside", "verdict"), rows)
+                      "width (h): FWHM (selection ± resolution)", "ε_q in band",
+                      "ε_q outside", "verdict"), rows)
 
 
 def theory_lines(items) -> list[str]:
